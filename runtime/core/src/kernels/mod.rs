@@ -1,0 +1,277 @@
+//! Dense matrix-vector kernels for f32, f16 and int8 weights, and the
+//! activations. Every fast kernel has a plain twin in [`reference`] and is
+//! property-tested against it (tests at the bottom of this file). The path
+//! is chosen once, at model load, by [`KernelPath::detect`] (CPUID and
+//! XCR0 on x86-64; NEON is baseline on aarch64); any supported path can be
+//! forced for tests and benchmarks. Kernels never allocate, lock or panic,
+//! and their loop counts depend only on the shapes.
+
+pub mod activation;
+pub mod portable;
+pub mod quantize;
+pub mod reference;
+
+#[cfg(target_arch = "aarch64")]
+mod neon;
+#[cfg(target_arch = "x86_64")]
+mod x86;
+
+use crate::error::{check_len, StageError};
+use half::f16;
+
+/// A row-major matrix view: element `(j, i)` is `data[j * stride + i]`.
+/// Column sub-views of a wider matrix keep the parent's stride.
+#[derive(Clone, Copy, Debug)]
+pub struct MatRef<'a, T> {
+    /// Elements, starting at `(0, 0)` of the view.
+    pub data: &'a [T],
+    /// Number of rows (outputs).
+    pub rows: usize,
+    /// Number of columns (inputs).
+    pub cols: usize,
+    /// Distance between rows, in elements (`>= cols`).
+    pub stride: usize,
+}
+
+impl<'a, T> MatRef<'a, T> {
+    /// A view, if every row fits in `data`.
+    pub fn new(data: &'a [T], rows: usize, cols: usize, stride: usize) -> Option<Self> {
+        let fits = rows > 0
+            && cols > 0
+            && cols <= stride
+            && (rows - 1)
+                .checked_mul(stride)
+                .and_then(|v| v.checked_add(cols))
+                .is_some_and(|end| end <= data.len());
+        fits.then_some(Self {
+            data,
+            rows,
+            cols,
+            stride,
+        })
+    }
+
+    /// Columns `start..start + n` of this view.
+    pub fn columns(&self, start: usize, n: usize) -> Option<Self> {
+        if start.checked_add(n)? > self.cols {
+            return None;
+        }
+        Self::new(self.data.get(start..)?, self.rows, n, self.stride)
+    }
+
+    /// Row `j` (`cols` elements). Panics if `j >= rows`; kernels only call
+    /// it with `j < rows`.
+    pub fn row(&self, j: usize) -> &'a [T] {
+        &self.data[j * self.stride..j * self.stride + self.cols]
+    }
+}
+
+/// Weights of one dense layer, in their stored type.
+#[derive(Clone, Copy, Debug)]
+pub enum Weights<'a> {
+    /// f32 weights.
+    F32(MatRef<'a, f32>),
+    /// f16 weights, widened to f32 in the kernel.
+    F16(MatRef<'a, f16>),
+    /// int8 weights with one f32 scale per row.
+    I8 {
+        /// Quantized weights.
+        q: MatRef<'a, i8>,
+        /// Per-row scales (`rows` values).
+        scales: &'a [f32],
+    },
+}
+
+impl<'a> Weights<'a> {
+    /// `(rows, cols)`.
+    pub fn shape(&self) -> (usize, usize) {
+        match self {
+            Self::F32(m) => (m.rows, m.cols),
+            Self::F16(m) => (m.rows, m.cols),
+            Self::I8 { q, .. } => (q.rows, q.cols),
+        }
+    }
+
+    /// Columns `start..start + n`, same dtype.
+    pub fn columns(&self, start: usize, n: usize) -> Option<Self> {
+        Some(match self {
+            Self::F32(m) => Self::F32(m.columns(start, n)?),
+            Self::F16(m) => Self::F16(m.columns(start, n)?),
+            Self::I8 { q, scales } => Self::I8 {
+                q: q.columns(start, n)?,
+                scales,
+            },
+        })
+    }
+
+    /// Element `(j, i)` as f32 (int8: dequantized). For tools and tests.
+    pub fn get(&self, j: usize, i: usize) -> f32 {
+        match self {
+            Self::F32(m) => m.data[j * m.stride + i],
+            Self::F16(m) => m.data[j * m.stride + i].to_f32(),
+            Self::I8 { q, scales } => q.data[j * q.stride + i] as f32 * scales[j],
+        }
+    }
+}
+
+/// Which kernel implementation runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KernelPath {
+    /// The scalar reference loops (slow; the oracle).
+    Reference,
+    /// Safe Rust, vectorized by the compiler for the target's baseline.
+    Portable,
+    /// x86-64 AVX2 + FMA + F16C.
+    Avx2,
+    /// x86-64 AVX-512 F + BW.
+    Avx512,
+    /// aarch64 NEON (f16 weights fall back to the portable kernel).
+    Neon,
+}
+
+impl KernelPath {
+    /// Every path, supported or not.
+    pub const ALL: [Self; 5] = [
+        Self::Reference,
+        Self::Portable,
+        Self::Avx2,
+        Self::Avx512,
+        Self::Neon,
+    ];
+
+    /// Short name, as used on the command line and in benchmarks.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Reference => "reference",
+            Self::Portable => "portable",
+            Self::Avx2 => "avx2",
+            Self::Avx512 => "avx512",
+            Self::Neon => "neon",
+        }
+    }
+
+    /// Parses a [`Self::name`].
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|p| p.name() == name)
+    }
+
+    /// Whether this CPU can run the path.
+    pub fn is_supported(self) -> bool {
+        match self {
+            Self::Reference | Self::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2 => x86::detect().0,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512 => x86::detect().1,
+            #[cfg(target_arch = "aarch64")]
+            Self::Neon => true,
+            #[allow(unreachable_patterns)]
+            _ => false,
+        }
+    }
+
+    /// The fastest supported path: AVX-512, then AVX2, on x86-64; NEON on
+    /// aarch64; otherwise portable.
+    pub fn detect() -> Self {
+        [Self::Avx512, Self::Avx2, Self::Neon]
+            .into_iter()
+            .find(|p| p.is_supported())
+            .unwrap_or(Self::Portable)
+    }
+}
+
+/// `y = W x + bias` with the given path. int8 weights quantize `x` into
+/// `xq` first (see [`quantize`]). Refuses slices shorter than the shape;
+/// an unsupported path runs the portable kernel.
+pub fn dense(
+    path: KernelPath,
+    w: &Weights<'_>,
+    x: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+    xq: &mut [i16],
+) -> Result<(), StageError> {
+    let (rows, cols) = w.shape();
+    check_len("dense input", x.len(), cols)?;
+    check_len("dense bias", bias.len().min(rows), rows)?;
+    check_len("dense output", y.len().min(rows), rows)?;
+    let y = &mut y[..rows];
+    let bias = &bias[..rows];
+    let path = if path.is_supported() {
+        path
+    } else {
+        KernelPath::Portable
+    };
+    match *w {
+        Weights::F32(m) => dense_f32(path, m, x, bias, y),
+        Weights::F16(m) => dense_f16(path, m, x, bias, y),
+        Weights::I8 { q, scales } => {
+            check_len("int8 scratch", xq.len().min(cols), cols)?;
+            check_len("int8 scales", scales.len().min(rows), rows)?;
+            let xq = &mut xq[..cols];
+            let s = quantize::quantize(x, xq);
+            dense_i8(path, q, scales, xq, s, bias, y);
+        }
+    }
+    Ok(())
+}
+
+fn dense_f32(path: KernelPath, m: MatRef<'_, f32>, x: &[f32], b: &[f32], y: &mut [f32]) {
+    match path {
+        KernelPath::Reference => reference::dense_f32(m, x, b, y),
+        // SAFETY: path supported (checked in `dense`), lengths checked there.
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx2 => unsafe { x86::dense_f32_avx2(m, x, b, y) },
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx512 => unsafe { x86::dense_f32_avx512(m, x, b, y) },
+        #[cfg(target_arch = "aarch64")]
+        KernelPath::Neon => unsafe { neon::dense_f32_neon(m, x, b, y) },
+        _ => portable::dense_f32(m, x, b, y),
+    }
+}
+
+fn dense_f16(path: KernelPath, m: MatRef<'_, f16>, x: &[f32], b: &[f32], y: &mut [f32]) {
+    match path {
+        KernelPath::Reference => reference::dense_f16(m, x, b, y),
+        // SAFETY: path supported (checked in `dense`), lengths checked there.
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx2 => unsafe { x86::dense_f16_avx2(m, x, b, y) },
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx512 => unsafe { x86::dense_f16_avx512(m, x, b, y) },
+        _ => portable::dense_f16(m, x, b, y),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn dense_i8(
+    path: KernelPath,
+    q: MatRef<'_, i8>,
+    scales: &[f32],
+    xq: &[i16],
+    s: f32,
+    b: &[f32],
+    y: &mut [f32],
+) {
+    match path {
+        KernelPath::Reference => reference::dense_i8(q, scales, xq, s, b, y),
+        // SAFETY: path supported (checked in `dense`), lengths checked there.
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx2 => unsafe { x86::dense_i8_avx2(q, scales, xq, s, b, y) },
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx512 => unsafe { x86::dense_i8_avx512(q, scales, xq, s, b, y) },
+        #[cfg(target_arch = "aarch64")]
+        KernelPath::Neon => unsafe { neon::dense_i8_neon(q, scales, xq, s, b, y) },
+        _ => portable::dense_i8(q, scales, xq, s, b, y),
+    }
+}
+
+/// Error bound of a float kernel against [`reference`]: both compute the
+/// same sum in different orders, so `|y - y_ref| <= 2 * cols * eps *
+/// sum_i |w_i x_i| + tiny`, eps = 2^-24 (the standard bound for recursive
+/// summation, doubled for the two orders).
+pub fn float_tolerance(cols: usize, abs_dot: f32) -> f32 {
+    2.0 * cols as f32 * f32::EPSILON * 0.5 * abs_dot + 1e-30
+}
+
+#[cfg(test)]
+mod tests;

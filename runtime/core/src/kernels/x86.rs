@@ -1,0 +1,392 @@
+//! x86-64 SIMD kernels: AVX2 + FMA + F16C (256-bit) and AVX-512 F/BW
+//! (512-bit). This module and `neon.rs` hold the core's only `unsafe`: the
+//! intrinsics and raw-pointer loads. Safety rests on two facts checked by
+//! the caller (`kernels::dense`): the CPU has the features (the path was
+//! detected or checked with [`super::KernelPath::is_supported`]), and every
+//! row `j < rows` has `cols` readable elements at `data[j * stride..]`, `x`
+//! (or `xq`) holds at least `cols` and `bias`/`y` at least `rows` values.
+//!
+//! Shape: four rows at a time, two accumulators per row, then one row at a
+//! time; column tails in scalar code. f32 sums are reordered against the
+//! reference (see the error bound in `kernels::tests`); int8 sums are exact.
+
+#![allow(unsafe_op_in_unsafe_fn)]
+
+use super::reference::requantize;
+use super::MatRef;
+use core::arch::x86_64::*;
+use half::f16;
+
+#[inline(always)]
+fn widen_f32(v: f32) -> f32 {
+    v
+}
+
+#[inline(always)]
+fn widen_f16(v: f16) -> f32 {
+    v.to_f32()
+}
+
+/// Generates a float dense kernel for one vector width and weight type.
+/// `$ld` loads `$w` weights as f32 lanes, `$ldx` loads `$w` inputs.
+macro_rules! dense_float {
+    ($name:ident, $feat:literal, $t:ty, $w:literal, $vec:ty, $ld:ident, $ldx:ident,
+     $zero:ident, $fma:ident, $add:ident, $hsum:ident, $widen:ident) => {
+        /// Dense layer `y = W x + b` (see the module doc for the contract).
+        ///
+        /// # Safety
+        /// The CPU supports the enabled features and the slices satisfy the
+        /// module's bounds contract.
+        #[target_feature(enable = $feat)]
+        pub unsafe fn $name(w: MatRef<'_, $t>, x: &[f32], bias: &[f32], y: &mut [f32]) {
+            let (rows, cols, stride) = (w.rows, w.cols, w.stride);
+            let wp = w.data.as_ptr();
+            let xp = x.as_ptr();
+            let yp = y.as_mut_ptr();
+            let bp = bias.as_ptr();
+            let body = cols / (2 * $w) * (2 * $w);
+            let mut j = 0;
+            while j + 4 <= rows {
+                let r = [
+                    wp.add(j * stride),
+                    wp.add((j + 1) * stride),
+                    wp.add((j + 2) * stride),
+                    wp.add((j + 3) * stride),
+                ];
+                let mut a: [$vec; 8] = [$zero(); 8];
+                let mut i = 0;
+                while i < body {
+                    let x0 = $ldx(xp.add(i));
+                    let x1 = $ldx(xp.add(i + $w));
+                    for k in 0..4 {
+                        a[2 * k] = $fma($ld(r[k].add(i)), x0, a[2 * k]);
+                        a[2 * k + 1] = $fma($ld(r[k].add(i + $w)), x1, a[2 * k + 1]);
+                    }
+                    i += 2 * $w;
+                }
+                for k in 0..4 {
+                    let mut s = $hsum($add(a[2 * k], a[2 * k + 1]));
+                    for t in body..cols {
+                        s += $widen(*r[k].add(t)) * *xp.add(t);
+                    }
+                    *yp.add(j + k) = s + *bp.add(j + k);
+                }
+                j += 4;
+            }
+            while j < rows {
+                let r = wp.add(j * stride);
+                let mut a0 = $zero();
+                let mut a1 = $zero();
+                let mut i = 0;
+                while i < body {
+                    a0 = $fma($ld(r.add(i)), $ldx(xp.add(i)), a0);
+                    a1 = $fma($ld(r.add(i + $w)), $ldx(xp.add(i + $w)), a1);
+                    i += 2 * $w;
+                }
+                let mut s = $hsum($add(a0, a1));
+                for t in body..cols {
+                    s += $widen(*r.add(t)) * *xp.add(t);
+                }
+                *yp.add(j) = s + *bp.add(j);
+                j += 1;
+            }
+        }
+    };
+}
+
+/// Generates an int8 dense kernel: `$w` i8 weights widened to i16 and
+/// multiplied pairwise with the i16 inputs into i32 lanes (`pmaddwd`).
+macro_rules! dense_int8 {
+    ($name:ident, $feat:literal, $w:literal, $vec:ty, $ldw:ident, $ldx:ident,
+     $zero:ident, $madd:ident, $add:ident, $hsum:ident) => {
+        /// int8 dense layer (see `kernels::quantize` for the arithmetic).
+        ///
+        /// # Safety
+        /// The CPU supports the enabled features and the slices satisfy the
+        /// module's bounds contract.
+        #[target_feature(enable = $feat)]
+        pub unsafe fn $name(
+            w: MatRef<'_, i8>,
+            scales: &[f32],
+            xq: &[i16],
+            x_scale: f32,
+            bias: &[f32],
+            y: &mut [f32],
+        ) {
+            let (rows, cols, stride) = (w.rows, w.cols, w.stride);
+            let wp = w.data.as_ptr();
+            let xp = xq.as_ptr();
+            let body = cols / $w * $w;
+            let mut j = 0;
+            while j < rows {
+                let n = if j + 4 <= rows { 4 } else { 1 };
+                let mut a: [$vec; 4] = [$zero(); 4];
+                let mut i = 0;
+                while i < body {
+                    let xv = $ldx(xp.add(i));
+                    for k in 0..n {
+                        let r = wp.add((j + k) * stride + i);
+                        a[k] = $add(a[k], $madd($ldw(r), xv));
+                    }
+                    i += $w;
+                }
+                for k in 0..n {
+                    let r = wp.add((j + k) * stride);
+                    let mut s = $hsum(a[k]);
+                    for t in body..cols {
+                        s += *r.add(t) as i32 * *xp.add(t) as i32;
+                    }
+                    *y.get_unchecked_mut(j + k) = requantize(
+                        s,
+                        *scales.get_unchecked(j + k),
+                        x_scale,
+                        *bias.get_unchecked(j + k),
+                    );
+                }
+                j += n;
+            }
+        }
+    };
+}
+
+// ---------- AVX2 helpers ----------
+
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn zero_ps256() -> __m256 {
+    _mm256_setzero_ps()
+}
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn fma_ps256(a: __m256, b: __m256, c: __m256) -> __m256 {
+    _mm256_fmadd_ps(a, b, c)
+}
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn add_ps256(a: __m256, b: __m256) -> __m256 {
+    _mm256_add_ps(a, b)
+}
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn hsum_ps256(v: __m256) -> f32 {
+    let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+    let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+    let s = _mm_add_ss(s, _mm_shuffle_ps(s, s, 1));
+    _mm_cvtss_f32(s)
+}
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn ld_f32x8(p: *const f32) -> __m256 {
+    _mm256_loadu_ps(p)
+}
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn ld_f16x8(p: *const f16) -> __m256 {
+    _mm256_cvtph_ps(_mm_loadu_si128(p as *const __m128i))
+}
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn zero_si256() -> __m256i {
+    _mm256_setzero_si256()
+}
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn ld_i8x16(p: *const i8) -> __m256i {
+    _mm256_cvtepi8_epi16(_mm_loadu_si128(p as *const __m128i))
+}
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn ld_i16x16(p: *const i16) -> __m256i {
+    _mm256_loadu_si256(p as *const __m256i)
+}
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn madd_256(a: __m256i, b: __m256i) -> __m256i {
+    _mm256_madd_epi16(a, b)
+}
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn add_epi32_256(a: __m256i, b: __m256i) -> __m256i {
+    _mm256_add_epi32(a, b)
+}
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn hsum_epi32_256(v: __m256i) -> i32 {
+    let s = _mm_add_epi32(_mm256_castsi256_si128(v), _mm256_extracti128_si256(v, 1));
+    let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b01_00_11_10));
+    let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b10_11_00_01));
+    _mm_cvtsi128_si32(s)
+}
+
+dense_float!(
+    dense_f32_avx2,
+    "avx2,fma,f16c",
+    f32,
+    8,
+    __m256,
+    ld_f32x8,
+    ld_f32x8,
+    zero_ps256,
+    fma_ps256,
+    add_ps256,
+    hsum_ps256,
+    widen_f32
+);
+dense_float!(
+    dense_f16_avx2,
+    "avx2,fma,f16c",
+    f16,
+    8,
+    __m256,
+    ld_f16x8,
+    ld_f32x8,
+    zero_ps256,
+    fma_ps256,
+    add_ps256,
+    hsum_ps256,
+    widen_f16
+);
+dense_int8!(
+    dense_i8_avx2,
+    "avx2,fma,f16c",
+    16,
+    __m256i,
+    ld_i8x16,
+    ld_i16x16,
+    zero_si256,
+    madd_256,
+    add_epi32_256,
+    hsum_epi32_256
+);
+
+// ---------- AVX-512 helpers ----------
+
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn zero_ps512() -> __m512 {
+    _mm512_setzero_ps()
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn fma_ps512(a: __m512, b: __m512, c: __m512) -> __m512 {
+    _mm512_fmadd_ps(a, b, c)
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn add_ps512(a: __m512, b: __m512) -> __m512 {
+    _mm512_add_ps(a, b)
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn hsum_ps512(v: __m512) -> f32 {
+    _mm512_reduce_add_ps(v)
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn ld_f32x16(p: *const f32) -> __m512 {
+    _mm512_loadu_ps(p)
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn ld_f16x16(p: *const f16) -> __m512 {
+    _mm512_cvtph_ps(_mm256_loadu_si256(p as *const __m256i))
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn zero_si512() -> __m512i {
+    _mm512_setzero_si512()
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn ld_i8x32(p: *const i8) -> __m512i {
+    _mm512_cvtepi8_epi16(_mm256_loadu_si256(p as *const __m256i))
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn ld_i16x32(p: *const i16) -> __m512i {
+    _mm512_loadu_si512(p as *const __m512i)
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn madd_512(a: __m512i, b: __m512i) -> __m512i {
+    _mm512_madd_epi16(a, b)
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn add_epi32_512(a: __m512i, b: __m512i) -> __m512i {
+    _mm512_add_epi32(a, b)
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn hsum_epi32_512(v: __m512i) -> i32 {
+    _mm512_reduce_add_epi32(v)
+}
+
+dense_float!(
+    dense_f32_avx512,
+    "avx512f,avx512bw",
+    f32,
+    16,
+    __m512,
+    ld_f32x16,
+    ld_f32x16,
+    zero_ps512,
+    fma_ps512,
+    add_ps512,
+    hsum_ps512,
+    widen_f32
+);
+dense_float!(
+    dense_f16_avx512,
+    "avx512f,avx512bw",
+    f16,
+    16,
+    __m512,
+    ld_f16x16,
+    ld_f32x16,
+    zero_ps512,
+    fma_ps512,
+    add_ps512,
+    hsum_ps512,
+    widen_f16
+);
+dense_int8!(
+    dense_i8_avx512,
+    "avx512f,avx512bw",
+    32,
+    __m512i,
+    ld_i8x32,
+    ld_i16x32,
+    zero_si512,
+    madd_512,
+    add_epi32_512,
+    hsum_epi32_512
+);
+
+/// Feature flags read from CPUID and XCR0 (no std needed).
+pub fn detect() -> (bool, bool) {
+    // SAFETY: CPUID is available on every x86-64 CPU.
+    #[allow(unused_unsafe)]
+    let (l1, l7) = unsafe { (__cpuid_count(1, 0), __cpuid_count(7, 0)) };
+    let fma = l1.ecx & (1 << 12) != 0;
+    let osxsave = l1.ecx & (1 << 27) != 0;
+    let avx = l1.ecx & (1 << 28) != 0;
+    let f16c = l1.ecx & (1 << 29) != 0;
+    let avx2 = l7.ebx & (1 << 5) != 0;
+    let avx512f = l7.ebx & (1 << 16) != 0;
+    let avx512bw = l7.ebx & (1 << 30) != 0;
+    if !osxsave {
+        return (false, false);
+    }
+    // SAFETY: OSXSAVE is set, so XGETBV is available.
+    let xcr0 = unsafe { xgetbv0() };
+    let os_avx = xcr0 & 0b110 == 0b110;
+    let os_avx512 = xcr0 & 0b1110_0110 == 0b1110_0110;
+    let has_avx2 = os_avx && avx && avx2 && fma && f16c;
+    (has_avx2, has_avx2 && os_avx512 && avx512f && avx512bw)
+}
+
+#[target_feature(enable = "xsave")]
+unsafe fn xgetbv0() -> u64 {
+    _xgetbv(0)
+}

@@ -1,0 +1,445 @@
+//! The model configuration block of a `.dfw` file: dimensions, K, tau
+//! encoding, actor input, map geometry and unknown-cell policy, observation
+//! layout with per-term scale and clip, and the layer list of each network.
+//! Parsing validates every field against the format and the runtime's
+//! capacities; it never allocates.
+
+use super::bytes::{f32_at, u16_at, u8_at};
+use super::layout::{
+    config as off, Activation, ActorInput, NetworkId, ObsTermKind, TauEncoding, UnknownPolicy,
+    CONFIG_LEN, MODEL_ID_LEN,
+};
+use crate::capacity::*;
+use crate::error::LoadError;
+
+/// One observation term: `o = clamp(raw * scale, -clip, clip)` per element.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObsTerm {
+    /// What the term holds.
+    pub kind: ObsTermKind,
+    /// Its width (the kind's natural width).
+    pub size: usize,
+    /// Multiplier applied to the raw value.
+    pub scale: f32,
+    /// Symmetric clip applied after scaling (> 0).
+    pub clip: f32,
+}
+
+/// One dense layer as declared: output width and activation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LayerDecl {
+    /// Output width.
+    pub out_dim: usize,
+    /// Activation applied to the output.
+    pub activation: Activation,
+}
+
+/// A network's declared layers, first to last.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct NetworkDecl {
+    /// The layers.
+    pub layers: heapless::Vec<LayerDecl, MAX_LAYERS>,
+}
+
+impl NetworkDecl {
+    /// Output width of the last layer.
+    pub fn out_dim(&self) -> usize {
+        self.layers.last().map_or(0, |l| l.out_dim)
+    }
+}
+
+/// Height-map geometry and preprocessing.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MapConfig {
+    /// Cells along the robot's x axis (forward).
+    pub rows: usize,
+    /// Cells along the robot's y axis (left).
+    pub cols: usize,
+    /// Cell size (m).
+    pub resolution: f32,
+    /// Map centre in the robot frame (m).
+    pub center: [f32; 2],
+    /// Treatment of unknown cells.
+    pub unknown: UnknownPolicy,
+    /// Height clip range (m), applied before scaling.
+    pub clip: [f32; 2],
+    /// Height scale.
+    pub scale: f32,
+}
+
+impl MapConfig {
+    /// Number of cells.
+    pub fn cells(&self) -> usize {
+        self.rows * self.cols
+    }
+}
+
+/// The whole model configuration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelConfig {
+    /// Model identifier (ASCII).
+    pub model_id: [u8; MODEL_ID_LEN],
+    /// Latent width.
+    pub latent_dim: usize,
+    /// Context width.
+    pub context_dim: usize,
+    /// One observation's width (sum of the term sizes).
+    pub obs_dim: usize,
+    /// Observations in the history fed to the context encoder.
+    pub history_len: usize,
+    /// Euler steps K.
+    pub cfm_steps: usize,
+    /// How tau is fed.
+    pub tau_encoding: TauEncoding,
+    /// Width of the tau encoding.
+    pub tau_dim: usize,
+    /// Which latents the actor reads.
+    pub actor_input: ActorInput,
+    /// Map geometry and preprocessing.
+    pub map: MapConfig,
+    /// Scale from the actor's output to `(vx, vy, wz)`.
+    pub action_scale: [f32; ACTION_DIM],
+    /// Observation terms in order.
+    pub obs_terms: heapless::Vec<ObsTerm, MAX_OBS_TERMS>,
+    /// The four networks, indexed by [`NetworkId`].
+    pub networks: [NetworkDecl; 4],
+}
+
+impl ModelConfig {
+    /// The model identifier as text.
+    pub fn model_id_str(&self) -> &str {
+        let end = self
+            .model_id
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(MODEL_ID_LEN);
+        core::str::from_utf8(&self.model_id[..end]).unwrap_or("?")
+    }
+
+    /// The declared layers of one network.
+    pub fn network(&self, id: NetworkId) -> &NetworkDecl {
+        &self.networks[id as usize]
+    }
+
+    /// Input width of a network, implied by the rest of the configuration.
+    pub fn network_input(&self, id: NetworkId) -> usize {
+        match id {
+            NetworkId::LocalEncoder => self.map.cells(),
+            NetworkId::ContextEncoder => self.obs_dim * self.history_len,
+            NetworkId::Cfm => self.tau_dim + self.context_dim + self.latent_dim,
+            NetworkId::Actor => {
+                let latents = match self.actor_input {
+                    ActorInput::ContextPredicted => 1,
+                    ActorInput::ContextLocalPredicted => 2,
+                };
+                self.context_dim + latents * self.latent_dim
+            }
+        }
+    }
+
+    /// Required output width of a network.
+    pub fn network_output(&self, id: NetworkId) -> usize {
+        match id {
+            NetworkId::LocalEncoder | NetworkId::Cfm => self.latent_dim,
+            NetworkId::ContextEncoder => self.context_dim,
+            NetworkId::Actor => ACTION_DIM,
+        }
+    }
+
+    /// Input width of layer `i` of a network.
+    pub fn layer_input(&self, id: NetworkId, i: usize) -> usize {
+        if i == 0 {
+            self.network_input(id)
+        } else {
+            self.network(id).layers[i - 1].out_dim
+        }
+    }
+
+    /// Total multiply-adds of one tick (the CFM counted K times).
+    pub fn macs_per_tick(&self) -> u64 {
+        let mut total = 0u64;
+        for id in NetworkId::ALL {
+            let mut macs = 0u64;
+            for (i, l) in self.network(id).layers.iter().enumerate() {
+                macs += (self.layer_input(id, i) * l.out_dim) as u64;
+            }
+            if id == NetworkId::Cfm {
+                macs *= self.cfm_steps as u64;
+            }
+            total += macs;
+        }
+        total
+    }
+
+    /// Parses and validates a configuration block.
+    pub fn parse(b: &[u8]) -> Result<Self, LoadError> {
+        if b.len() < CONFIG_LEN {
+            return Err(LoadError::Truncated {
+                what: "configuration block",
+                needed: CONFIG_LEN as u64,
+                available: b.len() as u64,
+            });
+        }
+        let mut model_id = [0u8; MODEL_ID_LEN];
+        model_id.copy_from_slice(&b[off::MODEL_ID..off::MODEL_ID + MODEL_ID_LEN]);
+
+        let dim = |field: &'static str, at: usize, max: usize| -> Result<usize, LoadError> {
+            let v = u16_at(b, at) as usize;
+            if v == 0 {
+                return Err(LoadError::InvalidField { field, value: 0 });
+            }
+            if v > max {
+                return Err(LoadError::CapacityExceeded {
+                    what: field,
+                    value: v as u64,
+                    max: max as u64,
+                });
+            }
+            Ok(v)
+        };
+        let finite = |field: &'static str, at: usize| -> Result<f32, LoadError> {
+            let v = f32_at(b, at);
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(LoadError::InvalidField {
+                    field,
+                    value: v.to_bits() as u64,
+                })
+            }
+        };
+        let positive = |field: &'static str, at: usize| -> Result<f32, LoadError> {
+            let v = finite(field, at)?;
+            if v > 0.0 {
+                Ok(v)
+            } else {
+                Err(LoadError::InvalidField {
+                    field,
+                    value: v.to_bits() as u64,
+                })
+            }
+        };
+
+        let latent_dim = dim("latent_dim", off::LATENT_DIM, MAX_LATENT)?;
+        let context_dim = dim("context_dim", off::CONTEXT_DIM, MAX_CONTEXT)?;
+        let obs_dim = dim("obs_dim", off::OBS_DIM, MAX_OBS)?;
+        let history_len = dim("history_len", off::HISTORY_LEN, MAX_HISTORY)?;
+        let cfm_steps = dim("cfm_steps", off::CFM_STEPS, MAX_CFM_STEPS)?;
+        let tau_dim = dim("tau_dim", off::TAU_DIM, MAX_TAU_DIM)?;
+        let tau_encoding = match u8_at(b, off::TAU_ENCODING) {
+            0 => {
+                if tau_dim != 1 {
+                    return Err(LoadError::Inconsistent {
+                        what: "tau_dim for scalar tau encoding",
+                        found: tau_dim as u64,
+                        expected: 1,
+                    });
+                }
+                TauEncoding::Scalar
+            }
+            1 => {
+                if tau_dim % 2 != 0 {
+                    return Err(LoadError::InvalidField {
+                        field: "tau_dim",
+                        value: tau_dim as u64,
+                    });
+                }
+                TauEncoding::Sinusoidal {
+                    max_period: positive("tau_max_period", off::TAU_MAX_PERIOD)?,
+                }
+            }
+            v => {
+                return Err(LoadError::InvalidField {
+                    field: "tau_encoding",
+                    value: v as u64,
+                })
+            }
+        };
+        let actor_input = match u8_at(b, off::ACTOR_INPUT) {
+            0 => ActorInput::ContextPredicted,
+            1 => ActorInput::ContextLocalPredicted,
+            v => {
+                return Err(LoadError::InvalidField {
+                    field: "actor_input",
+                    value: v as u64,
+                })
+            }
+        };
+        let action_dim = u16_at(b, off::ACTION_DIM) as usize;
+        if action_dim != ACTION_DIM {
+            return Err(LoadError::Inconsistent {
+                what: "action_dim",
+                found: action_dim as u64,
+                expected: ACTION_DIM as u64,
+            });
+        }
+
+        let rows = dim("map_rows", off::MAP_ROWS, MAX_MAP_CELLS)?;
+        let cols = dim("map_cols", off::MAP_COLS, MAX_MAP_CELLS)?;
+        if rows * cols > MAX_MAP_CELLS {
+            return Err(LoadError::CapacityExceeded {
+                what: "map_rows * map_cols",
+                value: (rows * cols) as u64,
+                max: MAX_MAP_CELLS as u64,
+            });
+        }
+        let unknown = match u8_at(b, off::UNKNOWN_POLICY) {
+            0 => UnknownPolicy::Fill(finite("unknown_fill", off::UNKNOWN_FILL)?),
+            v => {
+                return Err(LoadError::InvalidField {
+                    field: "unknown_policy",
+                    value: v as u64,
+                })
+            }
+        };
+        let clip_lo = finite("height_clip_lo", off::HEIGHT_CLIP_LO)?;
+        let clip_hi = finite("height_clip_hi", off::HEIGHT_CLIP_HI)?;
+        if clip_lo.partial_cmp(&clip_hi) != Some(core::cmp::Ordering::Less) {
+            return Err(LoadError::InvalidField {
+                field: "height_clip_hi",
+                value: clip_hi.to_bits() as u64,
+            });
+        }
+        let map = MapConfig {
+            rows,
+            cols,
+            resolution: positive("map_resolution", off::MAP_RESOLUTION)?,
+            center: [
+                finite("map_center_x", off::MAP_CENTER_X)?,
+                finite("map_center_y", off::MAP_CENTER_Y)?,
+            ],
+            unknown,
+            clip: [clip_lo, clip_hi],
+            scale: finite("height_scale", off::HEIGHT_SCALE)?,
+        };
+        let mut action_scale = [0f32; ACTION_DIM];
+        for (i, s) in action_scale.iter_mut().enumerate() {
+            *s = positive("action_scale", off::ACTION_SCALE + 4 * i)?;
+        }
+
+        let n_terms = u16_at(b, off::N_OBS_TERMS) as usize;
+        if n_terms == 0 || n_terms > MAX_OBS_TERMS {
+            return Err(LoadError::CapacityExceeded {
+                what: "n_obs_terms",
+                value: n_terms as u64,
+                max: MAX_OBS_TERMS as u64,
+            });
+        }
+        let mut obs_terms = heapless::Vec::new();
+        let mut obs_sum = 0usize;
+        for t in 0..n_terms {
+            let at = off::OBS_TERMS + t * off::OBS_TERM_LEN;
+            let code = u16_at(b, at);
+            let kind = ObsTermKind::from_code(code).ok_or(LoadError::InvalidField {
+                field: "obs_term.kind",
+                value: code as u64,
+            })?;
+            let size = u16_at(b, at + 2) as usize;
+            if size != kind.size() {
+                return Err(LoadError::Inconsistent {
+                    what: "obs_term.size",
+                    found: size as u64,
+                    expected: kind.size() as u64,
+                });
+            }
+            let term = ObsTerm {
+                kind,
+                size,
+                scale: finite("obs_term.scale", at + 4)?,
+                clip: positive("obs_term.clip", at + 8)?,
+            };
+            obs_sum += size;
+            // Capacity is MAX_OBS_TERMS and t < n_terms <= MAX_OBS_TERMS.
+            let _ = obs_terms.push(term);
+        }
+        if obs_sum != obs_dim {
+            return Err(LoadError::Inconsistent {
+                what: "obs_dim (sum of obs_term sizes)",
+                found: obs_dim as u64,
+                expected: obs_sum as u64,
+            });
+        }
+        if obs_dim * history_len > MAX_HISTORY_INPUT {
+            return Err(LoadError::CapacityExceeded {
+                what: "obs_dim * history_len",
+                value: (obs_dim * history_len) as u64,
+                max: MAX_HISTORY_INPUT as u64,
+            });
+        }
+
+        let mut networks: [NetworkDecl; 4] = core::array::from_fn(|_| NetworkDecl {
+            layers: heapless::Vec::new(),
+        });
+        for id in NetworkId::ALL {
+            let at = off::NETWORKS + id as usize * off::NET_DESC_LEN;
+            let n_layers = u8_at(b, at) as usize;
+            if n_layers == 0 || n_layers > MAX_LAYERS {
+                return Err(LoadError::CapacityExceeded {
+                    what: "n_layers",
+                    value: n_layers as u64,
+                    max: MAX_LAYERS as u64,
+                });
+            }
+            for l in 0..n_layers {
+                let la = at + 4 + l * off::LAYER_LEN;
+                let out_dim = u16_at(b, la) as usize;
+                if out_dim == 0 || out_dim > MAX_WIDTH {
+                    return Err(LoadError::CapacityExceeded {
+                        what: "layer out_dim",
+                        value: out_dim as u64,
+                        max: MAX_WIDTH as u64,
+                    });
+                }
+                let code = u8_at(b, la + 2);
+                let activation = Activation::from_code(code).ok_or(LoadError::InvalidField {
+                    field: "layer activation",
+                    value: code as u64,
+                })?;
+                let _ = networks[id as usize].layers.push(LayerDecl {
+                    out_dim,
+                    activation,
+                });
+            }
+        }
+        let cfg = Self {
+            model_id,
+            latent_dim,
+            context_dim,
+            obs_dim,
+            history_len,
+            cfm_steps,
+            tau_encoding,
+            tau_dim,
+            actor_input,
+            map,
+            action_scale,
+            obs_terms,
+            networks,
+        };
+        for id in NetworkId::ALL {
+            let input = cfg.network_input(id);
+            if input > MAX_WIDTH.max(MAX_MAP_CELLS).max(MAX_HISTORY_INPUT) {
+                return Err(LoadError::CapacityExceeded {
+                    what: "network input width",
+                    value: input as u64,
+                    max: MAX_WIDTH as u64,
+                });
+            }
+            let out = cfg.network(id).out_dim();
+            let want = cfg.network_output(id);
+            if out != want {
+                return Err(LoadError::Inconsistent {
+                    what: match id {
+                        NetworkId::LocalEncoder => "local_encoder output (latent_dim)",
+                        NetworkId::ContextEncoder => "context_encoder output (context_dim)",
+                        NetworkId::Cfm => "cfm output (latent_dim)",
+                        NetworkId::Actor => "actor output (action_dim)",
+                    },
+                    found: out as u64,
+                    expected: want as u64,
+                });
+            }
+        }
+        Ok(cfg)
+    }
+}
