@@ -6,7 +6,7 @@
 
 use crate::capacity::{MAX_INT8_INPUT, MAX_LAYERS, MAX_WIDTH};
 use crate::error::{check_len, LoadError, Shape, StageError, TensorName};
-use crate::kernels::{self, activation, KernelPath, MatRef, Weights};
+use crate::kernels::{self, activation, Kernels, MatRef, Weights};
 use crate::weight_file::layout::{Activation, Dtype, NetworkId};
 use crate::weight_file::{TensorRef, WeightFile};
 use half::f16;
@@ -101,7 +101,7 @@ impl<'w> Network<'w> {
     pub fn forward_from(
         &self,
         from: usize,
-        path: KernelPath,
+        path: Kernels,
         x: &[f32],
         out: &mut [f32],
         s: &mut Scratch,
@@ -133,7 +133,7 @@ impl<'w> Network<'w> {
     /// Runs the whole network.
     pub fn forward(
         &self,
-        path: KernelPath,
+        path: Kernels,
         x: &[f32],
         out: &mut [f32],
         s: &mut Scratch,

@@ -10,7 +10,7 @@
 
 use crate::capacity::*;
 use crate::error::{check_len, LoadError, StageError, TensorName};
-use crate::kernels::{self, activation, KernelPath};
+use crate::kernels::{self, activation, KernelPath, Kernels};
 use crate::network::{Network, Scratch};
 use crate::preprocess::{condition_map, sanitize, ObsScaling};
 use crate::weight_file::layout::{ActorInput, NetworkId, TauEncoding};
@@ -52,7 +52,7 @@ pub struct TickOutput {
 /// A loaded model with all its working memory.
 pub struct Policy<'w> {
     config: ModelConfig,
-    path: KernelPath,
+    path: Kernels,
     nets: [Network<'w>; 4],
     tau_codes: [[f32; MAX_TAU_DIM]; MAX_CFM_STEPS],
     obs_scaling: ObsScaling<MAX_OBS>,
@@ -105,11 +105,7 @@ impl<'w> Policy<'w> {
         let obs_scaling = ObsScaling::from_terms(&config.obs_terms);
         Ok(Self {
             config,
-            path: if path.is_supported() {
-                path
-            } else {
-                KernelPath::Portable
-            },
+            path: Kernels::or_portable(path),
             nets,
             tau_codes,
             obs_scaling,
@@ -135,7 +131,7 @@ impl<'w> Policy<'w> {
 
     /// The kernel path in use.
     pub fn kernel_path(&self) -> KernelPath {
-        self.path
+        self.path.path()
     }
 
     /// A bound network.

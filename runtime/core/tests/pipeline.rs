@@ -21,7 +21,10 @@ fn close(what: &str, got: &[f32], want: &[f64], tol: f64) {
 fn check_against_oracle(model: &FloatModel, dtype: Dtype, path: KernelPath, tol: f64) {
     let buf = AlignedBuf::new(&model.to_dfw(dtype));
     let file = WeightFile::parse(buf.bytes()).unwrap();
-    assert!(!file.is_trained(), "fixtures must not be flagged as trained");
+    assert!(
+        !file.is_trained(),
+        "fixtures must not be flagged as trained"
+    );
     let mut p = Policy::with_path(&file, path).unwrap();
     let cfg = p.config().clone();
     let mut gen = InputGen::new(7);
@@ -98,7 +101,8 @@ fn stages_compose_into_the_tick() {
     assert_eq!(unknown, out.status.unknown_cells);
     assert!(unknown > 0);
     let hist = p.history().to_vec();
-    let (mut z_e, mut c, mut z_hat, mut a) = (vec![0.0; 128], vec![0.0; 32], vec![0.0; 128], [0.0; 3]);
+    let (mut z_e, mut c, mut z_hat, mut a) =
+        (vec![0.0; 128], vec![0.0; 32], vec![0.0; 128], [0.0; 3]);
     p.encode(&cond, &mut z_e).unwrap();
     p.context(&hist, &mut c).unwrap();
     p.predict(&c, &z_e, &mut z_hat).unwrap();
@@ -117,7 +121,8 @@ fn history_shifts_oldest_first() {
     // small_spec: goal_position (scale 0.5, clip 2) then previous_action
     // (scale 1, clip 1); history of 3.
     p.reset_history(&[1.0, 1.0, 0.1, 0.1, 0.1]).unwrap();
-    p.tick(&vec![0.0; cells], &[2.0, -8.0, 0.5, 3.0, -0.25]).unwrap();
+    p.tick(&vec![0.0; cells], &[2.0, -8.0, 0.5, 3.0, -0.25])
+        .unwrap();
     let h = p.history();
     assert_eq!(&h[..5], &[0.5, 0.5, 0.1, 0.1, 0.1]);
     assert_eq!(&h[5..10], &[0.5, 0.5, 0.1, 0.1, 0.1]);
@@ -141,8 +146,14 @@ fn non_finite_inputs_never_make_non_finite_actions() {
             (1e30, -1e30),
         ];
         for (mv, ov) in cases {
-            let out = p.tick(&vec![mv; cfg.map.cells()], &vec![ov; cfg.obs_dim]).unwrap();
-            assert!(out.action.iter().all(|a| a.is_finite()), "{dtype:?} {mv} {ov}: {:?}", out.action);
+            let out = p
+                .tick(&vec![mv; cfg.map.cells()], &vec![ov; cfg.obs_dim])
+                .unwrap();
+            assert!(
+                out.action.iter().all(|a| a.is_finite()),
+                "{dtype:?} {mv} {ov}: {:?}",
+                out.action
+            );
             let nonfinite_obs = !ov.is_finite();
             assert_eq!(out.status.invalid_obs > 0, nonfinite_obs);
             assert_eq!(out.status.is_ok(), !nonfinite_obs);

@@ -1,7 +1,9 @@
 //! Every way a weight file can be wrong is refused with a typed error that
 //! names the facts, never a panic.
 
-use dreamflow_core::weight_file::layout::{config as coff, entry, header as hdr, CONFIG_LEN, HEADER_LEN};
+use dreamflow_core::weight_file::layout::{
+    config as coff, entry, header as hdr, CONFIG_LEN, HEADER_LEN,
+};
 use dreamflow_core::{Dtype, LoadError, Policy, Shape, WeightFile};
 use dreamflow_testkit::fixture::{paper_spec, small_spec, FloatModel};
 use dreamflow_testkit::writer::{entry_offset, refresh_crc, write_dfw, Tensor, TensorData};
@@ -33,9 +35,19 @@ fn valid_file_loads() {
 #[test]
 fn truncated_file() {
     let b = small_bytes();
-    for cut in [0, 10, HEADER_LEN - 1, HEADER_LEN + 5, b.len() / 2, b.len() - 1] {
+    for cut in [
+        0,
+        10,
+        HEADER_LEN - 1,
+        HEADER_LEN + 5,
+        b.len() / 2,
+        b.len() - 1,
+    ] {
         let err = load(&b[..cut]).unwrap_err();
-        assert!(matches!(err, LoadError::Truncated { .. }), "cut {cut}: {err:?}");
+        assert!(
+            matches!(err, LoadError::Truncated { .. }),
+            "cut {cut}: {err:?}"
+        );
     }
 }
 
@@ -59,10 +71,16 @@ fn corrupt_byte_fails_checksum() {
     let mut b = small_bytes();
     let at = b.len() - 7;
     b[at] ^= 0x40;
-    assert!(matches!(load(&b).unwrap_err(), LoadError::ChecksumMismatch { .. }));
+    assert!(matches!(
+        load(&b).unwrap_err(),
+        LoadError::ChecksumMismatch { .. }
+    ));
     let mut b = small_bytes();
     b[hdr::CRC32] ^= 1;
-    assert!(matches!(load(&b).unwrap_err(), LoadError::ChecksumMismatch { .. }));
+    assert!(matches!(
+        load(&b).unwrap_err(),
+        LoadError::ChecksumMismatch { .. }
+    ));
 }
 
 #[test]
@@ -74,12 +92,21 @@ fn wrong_shape_names_tensor_and_both_shapes() {
     spec.networks[2][0].0 += 1;
     let err = load(&write_dfw(&spec, &tensors)).unwrap_err();
     match err {
-        LoadError::ShapeMismatch { tensor, expected, found } => {
+        LoadError::ShapeMismatch {
+            tensor,
+            expected,
+            found,
+        } => {
             assert_eq!(tensor.as_str(), "cfm.0.weight");
             assert_eq!(expected, Shape::matrix(17, 16));
             assert_eq!(found, Shape::matrix(16, 16));
             let msg = err.to_string();
-            assert!(msg.contains("cfm.0.weight") && msg.contains("[17, 16]") && msg.contains("[16, 16]"), "{msg}");
+            assert!(
+                msg.contains("cfm.0.weight")
+                    && msg.contains("[17, 16]")
+                    && msg.contains("[16, 16]"),
+                "{msg}"
+            );
         }
         e => panic!("{e:?}"),
     }
@@ -95,7 +122,11 @@ fn missing_unexpected_and_duplicate_tensors() {
         e => panic!("{e:?}"),
     }
     let mut t = m.tensors(|_, _| Dtype::F32);
-    t.push(Tensor { name: "actor.7.weight".into(), shape: vec![1], data: TensorData::F32(vec![0.0]) });
+    t.push(Tensor {
+        name: "actor.7.weight".into(),
+        shape: vec![1],
+        data: TensorData::F32(vec![0.0]),
+    });
     match load(&write_dfw(&m.spec, &t)).unwrap_err() {
         LoadError::UnexpectedTensor { tensor } => assert_eq!(tensor.as_str(), "actor.7.weight"),
         e => panic!("{e:?}"),
@@ -103,7 +134,9 @@ fn missing_unexpected_and_duplicate_tensors() {
     let mut t = m.tensors(|_, _| Dtype::F32);
     t.push(t[0].clone());
     match load(&write_dfw(&m.spec, &t)).unwrap_err() {
-        LoadError::DuplicateTensor { tensor } => assert_eq!(tensor.as_str(), "local_encoder.0.weight"),
+        LoadError::DuplicateTensor { tensor } => {
+            assert_eq!(tensor.as_str(), "local_encoder.0.weight")
+        }
         e => panic!("{e:?}"),
     }
 }
@@ -152,21 +185,30 @@ fn bias_must_be_f32_and_dtype_known() {
         b[e + entry::DTYPE] = 9;
     })
     .unwrap_err();
-    assert!(matches!(err, LoadError::DtypeMismatch { found: 9, .. }), "{err:?}");
+    assert!(
+        matches!(err, LoadError::DtypeMismatch { found: 9, .. }),
+        "{err:?}"
+    );
 }
 
 #[test]
 fn tensor_data_out_of_bounds_or_misaligned() {
     let err = edited(|b| {
         let e = entry_offset(b, 2);
-        b[e + entry::DATA_OFFSET..e + entry::DATA_OFFSET + 8].copy_from_slice(&(1u64 << 40).to_le_bytes());
+        b[e + entry::DATA_OFFSET..e + entry::DATA_OFFSET + 8]
+            .copy_from_slice(&(1u64 << 40).to_le_bytes());
     })
     .unwrap_err();
     assert!(matches!(err, LoadError::BadTensorData { .. }), "{err:?}");
     let err = edited(|b| {
         let e = entry_offset(b, 2);
-        let off = u64::from_le_bytes(b[e + entry::DATA_OFFSET..e + entry::DATA_OFFSET + 8].try_into().unwrap());
-        b[e + entry::DATA_OFFSET..e + entry::DATA_OFFSET + 8].copy_from_slice(&(off + 4).to_le_bytes());
+        let off = u64::from_le_bytes(
+            b[e + entry::DATA_OFFSET..e + entry::DATA_OFFSET + 8]
+                .try_into()
+                .unwrap(),
+        );
+        b[e + entry::DATA_OFFSET..e + entry::DATA_OFFSET + 8]
+            .copy_from_slice(&(off + 4).to_le_bytes());
     })
     .unwrap_err();
     assert!(matches!(err, LoadError::BadTensorData { .. }), "{err:?}");
@@ -181,26 +223,107 @@ fn tensor_data_out_of_bounds_or_misaligned() {
 #[test]
 fn configuration_errors_name_the_field() {
     let c = HEADER_LEN;
-    let err = edited(|b| b[c + coff::CFM_STEPS..c + coff::CFM_STEPS + 2].copy_from_slice(&500u16.to_le_bytes())).unwrap_err();
-    assert_eq!(err, LoadError::CapacityExceeded { what: "cfm_steps", value: 500, max: 64 });
-    let err = edited(|b| b[c + coff::CFM_STEPS..c + coff::CFM_STEPS + 2].copy_from_slice(&0u16.to_le_bytes())).unwrap_err();
-    assert_eq!(err, LoadError::InvalidField { field: "cfm_steps", value: 0 });
+    let err = edited(|b| {
+        b[c + coff::CFM_STEPS..c + coff::CFM_STEPS + 2].copy_from_slice(&500u16.to_le_bytes())
+    })
+    .unwrap_err();
+    assert_eq!(
+        err,
+        LoadError::CapacityExceeded {
+            what: "cfm_steps",
+            value: 500,
+            max: 64
+        }
+    );
+    let err = edited(|b| {
+        b[c + coff::CFM_STEPS..c + coff::CFM_STEPS + 2].copy_from_slice(&0u16.to_le_bytes())
+    })
+    .unwrap_err();
+    assert_eq!(
+        err,
+        LoadError::InvalidField {
+            field: "cfm_steps",
+            value: 0
+        }
+    );
     let err = edited(|b| b[c + coff::ACTOR_INPUT] = 7).unwrap_err();
-    assert_eq!(err, LoadError::InvalidField { field: "actor_input", value: 7 });
+    assert_eq!(
+        err,
+        LoadError::InvalidField {
+            field: "actor_input",
+            value: 7
+        }
+    );
     let err = edited(|b| b[c + coff::UNKNOWN_POLICY] = 3).unwrap_err();
-    assert_eq!(err, LoadError::InvalidField { field: "unknown_policy", value: 3 });
-    let err = edited(|b| b[c + coff::MAP_RESOLUTION..c + coff::MAP_RESOLUTION + 4].copy_from_slice(&f32::NAN.to_le_bytes())).unwrap_err();
-    assert!(matches!(err, LoadError::InvalidField { field: "map_resolution", .. }), "{err:?}");
+    assert_eq!(
+        err,
+        LoadError::InvalidField {
+            field: "unknown_policy",
+            value: 3
+        }
+    );
+    let err = edited(|b| {
+        b[c + coff::MAP_RESOLUTION..c + coff::MAP_RESOLUTION + 4]
+            .copy_from_slice(&f32::NAN.to_le_bytes())
+    })
+    .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            LoadError::InvalidField {
+                field: "map_resolution",
+                ..
+            }
+        ),
+        "{err:?}"
+    );
     let err = edited(|b| b[c + coff::OBS_DIM] += 1).unwrap_err();
-    assert!(matches!(err, LoadError::Inconsistent { what: "obs_dim (sum of obs_term sizes)", .. }), "{err:?}");
+    assert!(
+        matches!(
+            err,
+            LoadError::Inconsistent {
+                what: "obs_dim (sum of obs_term sizes)",
+                ..
+            }
+        ),
+        "{err:?}"
+    );
     let err = edited(|b| b[c + coff::OBS_TERMS] = 99).unwrap_err();
-    assert_eq!(err, LoadError::InvalidField { field: "obs_term.kind", value: 99 });
+    assert_eq!(
+        err,
+        LoadError::InvalidField {
+            field: "obs_term.kind",
+            value: 99
+        }
+    );
     let err = edited(|b| b[c + coff::NETWORKS] = 9).unwrap_err();
-    assert_eq!(err, LoadError::CapacityExceeded { what: "n_layers", value: 9, max: 8 });
+    assert_eq!(
+        err,
+        LoadError::CapacityExceeded {
+            what: "n_layers",
+            value: 9,
+            max: 8
+        }
+    );
     let err = edited(|b| b[hdr::FLAGS] = 0x80).unwrap_err();
-    assert_eq!(err, LoadError::InvalidField { field: "flags", value: 0x80 });
+    assert_eq!(
+        err,
+        LoadError::InvalidField {
+            field: "flags",
+            value: 0x80
+        }
+    );
     let err = edited(|b| b[hdr::CONFIG_LEN] = (CONFIG_LEN - 1) as u8).unwrap_err();
-    assert!(matches!(err, LoadError::InvalidField { field: "config_len", .. }), "{err:?}");
+    assert!(
+        matches!(
+            err,
+            LoadError::InvalidField {
+                field: "config_len",
+                ..
+            }
+        ),
+        "{err:?}"
+    );
 }
 
 #[test]
@@ -209,7 +332,14 @@ fn inconsistent_network_output_is_refused() {
     let mut spec = m.spec.clone();
     spec.networks[3].last_mut().unwrap().0 = 2;
     let err = load(&write_dfw(&spec, &m.tensors(|_, _| Dtype::F32))).unwrap_err();
-    assert_eq!(err, LoadError::Inconsistent { what: "actor output (action_dim)", found: 2, expected: 3 });
+    assert_eq!(
+        err,
+        LoadError::Inconsistent {
+            what: "actor output (action_dim)",
+            found: 2,
+            expected: 3
+        }
+    );
 }
 
 #[test]
@@ -219,7 +349,14 @@ fn int8_input_wider_than_accumulator_bound_is_refused() {
     spec.map.cols = 30; // 1200 inputs > 1024
     let m = FloatModel::seeded(spec, 1);
     let err = load(&m.to_dfw(Dtype::I8)).unwrap_err();
-    assert_eq!(err, LoadError::CapacityExceeded { what: "int8 layer input width", value: 1200, max: 1024 });
+    assert_eq!(
+        err,
+        LoadError::CapacityExceeded {
+            what: "int8 layer input width",
+            value: 1200,
+            max: 1024
+        }
+    );
     load(&m.to_dfw(Dtype::F32)).unwrap();
 }
 
@@ -229,7 +366,10 @@ fn misaligned_buffer_is_refused() {
     let mut shifted = vec![0u8; 1];
     shifted.extend_from_slice(&b);
     let buf = AlignedBuf::new(&shifted);
-    assert_eq!(WeightFile::parse(&buf.bytes()[1..]).unwrap_err(), LoadError::MisalignedBuffer);
+    assert_eq!(
+        WeightFile::parse(&buf.bytes()[1..]).unwrap_err(),
+        LoadError::MisalignedBuffer
+    );
 }
 
 proptest! {

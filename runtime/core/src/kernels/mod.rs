@@ -180,11 +180,38 @@ impl KernelPath {
     }
 }
 
-/// `y = W x + bias` with the given path. int8 weights quantize `x` into
-/// `xq` first (see [`quantize`]). Refuses slices shorter than the shape;
-/// an unsupported path runs the portable kernel.
+/// A kernel path checked once to be supported by this CPU: the only way to
+/// call [`dense`], so the tick never re-runs detection (CPUID is slow, and
+/// a VM exit under virtualization).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Kernels(KernelPath);
+
+impl Kernels {
+    /// The path, if this CPU supports it.
+    pub fn new(path: KernelPath) -> Option<Self> {
+        path.is_supported().then_some(Self(path))
+    }
+
+    /// The path, or the portable kernels if this CPU does not support it.
+    pub fn or_portable(path: KernelPath) -> Self {
+        Self::new(path).unwrap_or(Self(KernelPath::Portable))
+    }
+
+    /// The fastest supported path ([`KernelPath::detect`]).
+    pub fn detect() -> Self {
+        Self(KernelPath::detect())
+    }
+
+    /// Which path.
+    pub fn path(self) -> KernelPath {
+        self.0
+    }
+}
+
+/// `y = W x + bias` with the given kernels. int8 weights quantize `x` into
+/// `xq` first (see [`quantize`]). Refuses slices shorter than the shape.
 pub fn dense(
-    path: KernelPath,
+    kernels: Kernels,
     w: &Weights<'_>,
     x: &[f32],
     bias: &[f32],
@@ -197,11 +224,7 @@ pub fn dense(
     check_len("dense output", y.len().min(rows), rows)?;
     let y = &mut y[..rows];
     let bias = &bias[..rows];
-    let path = if path.is_supported() {
-        path
-    } else {
-        KernelPath::Portable
-    };
+    let path = kernels.0;
     match *w {
         Weights::F32(m) => dense_f32(path, m, x, bias, y),
         Weights::F16(m) => dense_f16(path, m, x, bias, y),
@@ -219,7 +242,7 @@ pub fn dense(
 fn dense_f32(path: KernelPath, m: MatRef<'_, f32>, x: &[f32], b: &[f32], y: &mut [f32]) {
     match path {
         KernelPath::Reference => reference::dense_f32(m, x, b, y),
-        // SAFETY: path supported (checked in `dense`), lengths checked there.
+        // SAFETY: `Kernels` proves the path is supported; lengths checked in `dense`.
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx2 => unsafe { x86::dense_f32_avx2(m, x, b, y) },
         #[cfg(target_arch = "x86_64")]
@@ -233,7 +256,7 @@ fn dense_f32(path: KernelPath, m: MatRef<'_, f32>, x: &[f32], b: &[f32], y: &mut
 fn dense_f16(path: KernelPath, m: MatRef<'_, f16>, x: &[f32], b: &[f32], y: &mut [f32]) {
     match path {
         KernelPath::Reference => reference::dense_f16(m, x, b, y),
-        // SAFETY: path supported (checked in `dense`), lengths checked there.
+        // SAFETY: `Kernels` proves the path is supported; lengths checked in `dense`.
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx2 => unsafe { x86::dense_f16_avx2(m, x, b, y) },
         #[cfg(target_arch = "x86_64")]
@@ -254,7 +277,7 @@ fn dense_i8(
 ) {
     match path {
         KernelPath::Reference => reference::dense_i8(q, scales, xq, s, b, y),
-        // SAFETY: path supported (checked in `dense`), lengths checked there.
+        // SAFETY: `Kernels` proves the path is supported; lengths checked in `dense`.
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx2 => unsafe { x86::dense_i8_avx2(q, scales, xq, s, b, y) },
         #[cfg(target_arch = "x86_64")]

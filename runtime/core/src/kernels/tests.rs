@@ -60,7 +60,7 @@ fn view<'a, T>(d: &'a [T], p: &Problem) -> MatRef<'a, T> {
 fn run(path: KernelPath, w: &Weights<'_>, p: &Problem) -> Vec<f32> {
     let mut y = vec![f32::NAN; p.rows];
     let mut xq = vec![0i16; p.cols];
-    dense(path, w, &p.x, &p.b, &mut y, &mut xq).unwrap();
+    dense(Kernels::new(path).unwrap(), w, &p.x, &p.b, &mut y, &mut xq).unwrap();
     y
 }
 
@@ -212,7 +212,7 @@ fn dense_refuses_short_slices() {
     let m = Weights::F32(MatRef::new(&w, 2, 3, 3).unwrap());
     let mut y = [0.0; 2];
     let err = dense(
-        KernelPath::Portable,
+        Kernels::or_portable(KernelPath::Portable),
         &m,
         &[0.0; 2],
         &[0.0; 2],

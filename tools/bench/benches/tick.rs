@@ -1,0 +1,149 @@
+//! Full-tick latency at the paper's sizes (map 30x20, latent 128, context
+//! 32, CFM 3x256, K = 10) for f32, f16 and int8 weights on every kernel
+//! path this CPU supports, one pinned core, all configurations interleaved
+//! in one run. Writes the table to `docs/benchmarks.md`.
+//!
+//! Reproduce: `cargo bench -p dreamflow-bench --bench tick`
+//! (`DREAMFLOW_BENCH_TICKS=N` changes the samples per configuration).
+
+use dreamflow_bench::{cpu_model, pin_to_cpu, us, write_section, Stats};
+use dreamflow_core::{Dtype, KernelPath, Policy, WeightFile};
+use dreamflow_testkit::fixture::{paper_spec, FloatModel, InputGen};
+use dreamflow_testkit::AlignedBuf;
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+const ROUNDS: usize = 20;
+
+fn main() {
+    let pin = pin_to_cpu(1);
+    let ticks: usize = std::env::var("DREAMFLOW_BENCH_TICKS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(20_000);
+    let per_round = (ticks / ROUNDS).max(1);
+    let model = FloatModel::seeded(paper_spec(1), 1);
+    let dtypes = [Dtype::F32, Dtype::F16, Dtype::I8];
+    let bufs: Vec<AlignedBuf> = dtypes
+        .iter()
+        .map(|&d| AlignedBuf::new(&model.to_dfw(d)))
+        .collect();
+    let files: Vec<WeightFile> = bufs
+        .iter()
+        .map(|b| WeightFile::parse(b.bytes()).unwrap())
+        .collect();
+    let paths: Vec<KernelPath> = [
+        KernelPath::Portable,
+        KernelPath::Avx2,
+        KernelPath::Avx512,
+        KernelPath::Neon,
+    ]
+    .into_iter()
+    .filter(|p| p.is_supported())
+    .collect();
+
+    struct Config<'w> {
+        dtype: Dtype,
+        path: KernelPath,
+        policy: Box<Policy<'w>>,
+        samples: Vec<Duration>,
+    }
+    let mut configs: Vec<Config> = Vec::new();
+    for (file, &dtype) in files.iter().zip(&dtypes) {
+        for &path in &paths {
+            configs.push(Config {
+                dtype,
+                path,
+                policy: Box::new(Policy::with_path(file, path).unwrap()),
+                samples: Vec::with_capacity(ticks),
+            });
+        }
+    }
+    let cfg = configs[0].policy.config().clone();
+    let mut gen = InputGen::new(5);
+    let inputs: Vec<(Vec<f32>, Vec<f32>)> = (0..16)
+        .map(|_| (gen.height_map(cfg.map.cells(), 0.2), gen.obs(cfg.obs_dim)))
+        .collect();
+    for c in configs.iter_mut() {
+        c.policy.reset_history(&inputs[0].1).unwrap();
+        for (map, obs) in inputs.iter().cycle().take(500) {
+            black_box(c.policy.tick(map, obs).unwrap());
+        }
+    }
+    // Interleave: every round runs each configuration for `per_round` ticks.
+    for _ in 0..ROUNDS {
+        for c in configs.iter_mut() {
+            for (map, obs) in inputs.iter().cycle().take(per_round) {
+                let t0 = Instant::now();
+                black_box(c.policy.tick(black_box(map), black_box(obs)).unwrap());
+                c.samples.push(t0.elapsed());
+            }
+        }
+    }
+    // The scalar reference, for scale (fewer samples: it is slow).
+    let mut reference = Policy::with_path(&files[0], KernelPath::Reference).unwrap();
+    reference.reset_history(&inputs[0].1).unwrap();
+    let mut ref_samples: Vec<Duration> = inputs
+        .iter()
+        .cycle()
+        .take(500)
+        .map(|(map, obs)| {
+            let t0 = Instant::now();
+            black_box(reference.tick(map, obs).unwrap());
+            t0.elapsed()
+        })
+        .collect();
+    let ref_stats = Stats::of(&mut ref_samples);
+
+    let macs = cfg.macs_per_tick();
+    let stats: Vec<(Dtype, KernelPath, Stats)> = configs
+        .iter_mut()
+        .map(|c| (c.dtype, c.path, Stats::of(&mut c.samples)))
+        .collect();
+    let base = stats
+        .iter()
+        .find(|s| s.0 == Dtype::F32 && s.1 == KernelPath::Portable)
+        .map(|s| s.2.median)
+        .unwrap();
+    let mut table = String::new();
+    table.push_str(&format!(
+        "Full tick at the paper's sizes ({macs} multiply-adds: map 30x20, latent 128, context 32, \
+         history 10x14, CFM 161-256-256-128 x K=10, actor 160-256-128-3), seeded test-fixture \
+         weights, {} ticks per configuration in {ROUNDS} interleaved rounds, {pin}.\n\n\
+         CPU: {}.\n\n\
+         Command: `cargo bench -p dreamflow-bench --bench tick`\n\n\
+         | weights | kernels | median (us) | p99 (us) | max (us) | mean (us) | GMAC/s | median vs f32 portable |\n\
+         |---|---|---:|---:|---:|---:|---:|---:|\n",
+        per_round * ROUNDS,
+        cpu_model()
+    ));
+    for (dtype, path, s) in &stats {
+        table.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {:.1} | {:.2}x |\n",
+            dtype.name(),
+            path.name(),
+            us(s.median),
+            us(s.p99),
+            us(s.max),
+            us(s.mean),
+            macs as f64 / s.median.as_secs_f64() / 1e9,
+            base.as_secs_f64() / s.median.as_secs_f64(),
+        ));
+    }
+    table.push_str(&format!(
+        "| f32 | reference (scalar loops, {} ticks) | {} | {} | {} | {} | {:.1} | {:.2}x |\n",
+        ref_stats.n,
+        us(ref_stats.median),
+        us(ref_stats.p99),
+        us(ref_stats.max),
+        us(ref_stats.mean),
+        macs as f64 / ref_stats.median.as_secs_f64() / 1e9,
+        base.as_secs_f64() / ref_stats.median.as_secs_f64(),
+    ));
+    println!("{table}");
+    let doc = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/benchmarks.md");
+    match write_section(&doc, "tick", &table) {
+        Ok(()) => println!("written to {}", doc.display()),
+        Err(e) => println!("could not write {}: {e}", doc.display()),
+    }
+}

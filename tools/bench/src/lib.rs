@@ -1,0 +1,86 @@
+//! # dreamflow-bench
+//!
+//! Shared pieces of the benchmarks: latency statistics, CPU pinning and the
+//! section writer for `docs/benchmarks.md`. Benchmarks time; tests count.
+
+use std::time::Duration;
+
+/// Latency statistics over a set of samples.
+#[derive(Clone, Copy, Debug)]
+pub struct Stats {
+    /// Number of samples.
+    pub n: usize,
+    /// Median.
+    pub median: Duration,
+    /// 99th percentile.
+    pub p99: Duration,
+    /// Maximum.
+    pub max: Duration,
+    /// Mean.
+    pub mean: Duration,
+}
+
+impl Stats {
+    /// Statistics of `samples` (sorted in place).
+    pub fn of(samples: &mut [Duration]) -> Self {
+        assert!(!samples.is_empty());
+        samples.sort_unstable();
+        let n = samples.len();
+        let at = |q: f64| samples[((n as f64 - 1.0) * q).round() as usize];
+        let total: Duration = samples.iter().sum();
+        Self {
+            n,
+            median: at(0.5),
+            p99: at(0.99),
+            max: samples[n - 1],
+            mean: total / n as u32,
+        }
+    }
+}
+
+/// Microseconds with two decimals.
+pub fn us(d: Duration) -> String {
+    format!("{:.2}", d.as_secs_f64() * 1e6)
+}
+
+/// Pins the calling thread to one CPU; returns a description of what
+/// happened (pinning may be refused in containers).
+pub fn pin_to_cpu(cpu: usize) -> String {
+    // SAFETY: plain libc calls on a zeroed cpu_set_t owned by this frame.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0 {
+            format!("pinned to CPU {cpu}")
+        } else {
+            format!("not pinned ({})", std::io::Error::last_os_error())
+        }
+    }
+}
+
+/// Replaces (or appends) the section between `<!-- BEGIN name -->` and
+/// `<!-- END name -->` of a markdown file.
+pub fn write_section(path: &std::path::Path, name: &str, body: &str) -> std::io::Result<()> {
+    let begin = format!("<!-- BEGIN {name} -->");
+    let end = format!("<!-- END {name} -->");
+    let old = std::fs::read_to_string(path).unwrap_or_else(|_| "# Benchmarks\n".into());
+    let block = format!("{begin}\n{body}\n{end}");
+    let new = match (old.find(&begin), old.find(&end)) {
+        (Some(a), Some(b)) if b > a => format!("{}{}{}", &old[..a], block, &old[b + end.len()..]),
+        _ => format!("{}\n{}\n", old.trim_end(), block),
+    };
+    std::fs::write(path, new)
+}
+
+/// A short description of the CPU (model name from /proc/cpuinfo).
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|s| s.trim().to_string())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string())
+}

@@ -1,0 +1,261 @@
+//! `dreamflow`: the command line of DreamFlow Runtime.
+//!
+//! - `dreamflow fixture --out F.dfw [--size paper|small] [--dtype f32|f16|int8] [--seed N]`
+//!   writes a seeded **test fixture** (flagged as such in the file);
+//! - `dreamflow inspect F.dfw` checks a weight file and prints its summary;
+//! - `dreamflow run F.dfw [--ticks N] [--kernels PATH]` loads a file and
+//!   runs the tick on seeded synthetic inputs, printing actions and timing.
+
+use clap::{Parser, Subcommand, ValueEnum};
+use dreamflow_core::{Dtype, KernelPath, NetworkId, Policy, WeightFile};
+use dreamflow_testkit::fixture::{paper_spec, small_spec, FloatModel, InputGen};
+use dreamflow_testkit::AlignedBuf;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(name = "dreamflow", version, about = "DreamFlow Runtime command line")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum DtypeArg {
+    F32,
+    F16,
+    Int8,
+}
+
+impl From<DtypeArg> for Dtype {
+    fn from(d: DtypeArg) -> Self {
+        match d {
+            DtypeArg::F32 => Dtype::F32,
+            DtypeArg::F16 => Dtype::F16,
+            DtypeArg::Int8 => Dtype::I8,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum SizeArg {
+    Paper,
+    Small,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write a seeded test-fixture weight file (not trained weights).
+    Fixture {
+        /// Output path.
+        #[arg(long)]
+        out: PathBuf,
+        /// Model size.
+        #[arg(long, value_enum, default_value = "paper")]
+        size: SizeArg,
+        /// Weight dtype.
+        #[arg(long, value_enum, default_value = "f32")]
+        dtype: DtypeArg,
+        /// Seed of the weights.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Check a weight file and print its summary.
+    Inspect {
+        /// The `.dfw` file.
+        file: PathBuf,
+    },
+    /// Load a weight file and run ticks on seeded synthetic inputs.
+    Run {
+        /// The `.dfw` file.
+        file: PathBuf,
+        /// Number of ticks.
+        #[arg(long, default_value_t = 1000)]
+        ticks: usize,
+        /// Kernel path (reference, portable, avx2, avx512, neon); default:
+        /// the fastest this CPU supports.
+        #[arg(long)]
+        kernels: Option<String>,
+        /// Seed of the synthetic inputs.
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+    },
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse().command) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cmd: Command) -> Result<(), String> {
+    match cmd {
+        Command::Fixture {
+            out,
+            size,
+            dtype,
+            seed,
+        } => {
+            let spec = match size {
+                SizeArg::Paper => paper_spec(seed),
+                SizeArg::Small => small_spec(seed),
+            };
+            let bytes = FloatModel::seeded(spec, seed).to_dfw(dtype.into());
+            let tmp = out.with_extension("dfw.tmp");
+            std::fs::write(&tmp, &bytes).map_err(|e| format!("{}: {e}", tmp.display()))?;
+            std::fs::rename(&tmp, &out).map_err(|e| format!("{}: {e}", out.display()))?;
+            println!(
+                "wrote test fixture {} ({} bytes)",
+                out.display(),
+                bytes.len()
+            );
+            Ok(())
+        }
+        Command::Inspect { file } => {
+            let buf = AlignedBuf::read(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+            let wf = WeightFile::parse(buf.bytes()).map_err(|e| e.to_string())?;
+            let policy = Policy::new(&wf).map_err(|e| e.to_string())?;
+            print_summary(&wf, &policy);
+            Ok(())
+        }
+        Command::Run {
+            file,
+            ticks,
+            kernels,
+            seed,
+        } => {
+            let buf = AlignedBuf::read(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+            let wf = WeightFile::parse(buf.bytes()).map_err(|e| e.to_string())?;
+            let path = match kernels {
+                Some(name) => {
+                    KernelPath::from_name(&name).ok_or(format!("unknown kernel path `{name}`"))?
+                }
+                None => KernelPath::detect(),
+            };
+            if !path.is_supported() {
+                return Err(format!(
+                    "kernel path `{}` is not supported on this CPU",
+                    path.name()
+                ));
+            }
+            let mut p = Box::new(Policy::with_path(&wf, path).map_err(|e| e.to_string())?);
+            let cfg = p.config().clone();
+            println!(
+                "{}: model `{}` ({}), kernels {}",
+                file.display(),
+                cfg.model_id_str(),
+                if wf.is_trained() {
+                    "trained"
+                } else {
+                    "TEST FIXTURE, not trained"
+                },
+                p.kernel_path().name()
+            );
+            let mut gen = InputGen::new(seed);
+            p.reset_history(&gen.obs(cfg.obs_dim))
+                .map_err(|e| e.to_string())?;
+            let mut worst = 0f64;
+            let mut total = 0f64;
+            let mut faults = 0usize;
+            for t in 0..ticks {
+                let map = gen.height_map(cfg.map.cells(), 0.2);
+                let obs = gen.obs(cfg.obs_dim);
+                let t0 = Instant::now();
+                let out = p.tick(&map, &obs).map_err(|e| e.to_string())?;
+                let dt = t0.elapsed().as_secs_f64() * 1e6;
+                worst = worst.max(dt);
+                total += dt;
+                faults += !out.status.is_ok() as usize;
+                if t < 3 || t + 1 == ticks {
+                    println!(
+                        "tick {t:>6}: vx {:+.4} vy {:+.4} wz {:+.4}  unknown cells {}",
+                        out.action[0], out.action[1], out.action[2], out.status.unknown_cells
+                    );
+                }
+            }
+            println!(
+                "{ticks} ticks: mean {:.1} us, max {:.1} us (wall clock, unpinned; see docs/benchmarks.md), {faults} faulted",
+                total / ticks.max(1) as f64,
+                worst
+            );
+            Ok(())
+        }
+    }
+}
+
+fn print_summary(wf: &WeightFile<'_>, p: &Policy<'_>) {
+    let c = p.config();
+    println!(
+        "format        {}.{}  ({} bytes, crc32 {:#010x})",
+        wf.version.0,
+        wf.version.1,
+        wf.len(),
+        wf.crc32
+    );
+    println!(
+        "model         {}  ({})",
+        c.model_id_str(),
+        if wf.is_trained() {
+            "trained"
+        } else {
+            "TEST FIXTURE, not trained"
+        }
+    );
+    println!(
+        "latent        {}   context {}   K {}   tau {:?} (dim {})",
+        c.latent_dim, c.context_dim, c.cfm_steps, c.tau_encoding, c.tau_dim
+    );
+    println!(
+        "actor input   {:?}   action scale {:?}",
+        c.actor_input, c.action_scale
+    );
+    println!(
+        "map           {} x {} at {} m, centre {:?} m, unknown {:?}, clip {:?} m, scale {}",
+        c.map.rows,
+        c.map.cols,
+        c.map.resolution,
+        c.map.center,
+        c.map.unknown,
+        c.map.clip,
+        c.map.scale
+    );
+    println!("observation   {} x history {}:", c.obs_dim, c.history_len);
+    for t in &c.obs_terms {
+        println!(
+            "  {:<18} {:>2}  scale {:<8} clip {}",
+            t.kind.name(),
+            t.size,
+            t.scale,
+            t.clip
+        );
+    }
+    println!("networks ({} multiply-adds per tick):", c.macs_per_tick());
+    for id in NetworkId::ALL {
+        let net = p.network(id);
+        let layers: Vec<String> = net
+            .layers
+            .iter()
+            .map(|l| {
+                let dtype = match l.weights {
+                    dreamflow_core::kernels::Weights::F32(_) => "f32",
+                    dreamflow_core::kernels::Weights::F16(_) => "f16",
+                    dreamflow_core::kernels::Weights::I8 { .. } => "int8",
+                };
+                format!(
+                    "{}->{} {} {}",
+                    l.in_dim(),
+                    l.out_dim(),
+                    l.activation.name(),
+                    dtype
+                )
+            })
+            .collect();
+        println!("  {:<16} {}", id.name(), layers.join(", "));
+    }
+    println!("integrity     ok (checksum, shapes, dtypes, finite values)");
+}
