@@ -42,7 +42,7 @@ fn count(file: &Path, path: &str, class: &str, ticks: usize, out_dir: &Path) -> 
             l.strip_prefix("summary: ")
                 .or_else(|| l.strip_prefix("totals: "))
         })
-        .and_then(|v| v.trim().split_whitespace().next()?.parse().ok())
+        .and_then(|v| v.split_whitespace().next()?.parse().ok())
         .expect("callgrind summary line")
 }
 

@@ -16,6 +16,9 @@
 
 #![no_std]
 #![deny(missing_docs)]
+// `x.max(lo).min(hi)` is deliberate: unlike `clamp` it maps NaN to a bound
+// (the NaN-to-finite policy relies on it).
+#![allow(clippy::manual_clamp)]
 
 #[cfg(test)]
 extern crate std;

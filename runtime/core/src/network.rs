@@ -6,7 +6,7 @@
 
 use crate::capacity::{MAX_INT8_INPUT, MAX_LAYERS, MAX_WIDTH};
 use crate::error::{check_len, LoadError, Shape, StageError, TensorName};
-use crate::kernels::{self, activation, Kernels, MatRef, Weights};
+use crate::kernels::{self, Kernels, MatRef, Weights};
 use crate::weight_file::layout::{Activation, Dtype, NetworkId};
 use crate::weight_file::{TensorRef, WeightFile};
 use half::f16;
@@ -115,7 +115,7 @@ impl<'w> Network<'w> {
         let mut last = 0;
         for (i, l) in self.layers.iter().enumerate().skip(from) {
             let (a, b) = s.bufs.split_at_mut(1);
-            let (src, dst) = if (i - from) % 2 == 0 {
+            let (src, dst) = if (i - from).is_multiple_of(2) {
                 (&b[0], &mut a[0])
             } else {
                 (&a[0], &mut b[0])
@@ -123,7 +123,7 @@ impl<'w> Network<'w> {
             let input = if i == from { x } else { &src[..l.in_dim()] };
             let y = &mut dst[..l.out_dim()];
             kernels::dense(path, &l.weights, input, l.bias, y, &mut s.xq)?;
-            activation::apply(l.activation, y);
+            kernels::activate(path, l.activation, y);
             last = (i - from) % 2;
         }
         out.copy_from_slice(&s.bufs[last][..out.len()]);

@@ -10,7 +10,7 @@
 
 use crate::capacity::*;
 use crate::error::{check_len, LoadError, StageError, TensorName};
-use crate::kernels::{self, activation, KernelPath, Kernels};
+use crate::kernels::{self, KernelPath, Kernels};
 use crate::network::{Network, Scratch};
 use crate::preprocess::{condition_map, sanitize, ObsScaling};
 use crate::weight_file::layout::{ActorInput, NetworkId, TauEncoding};
@@ -203,7 +203,7 @@ impl<'w> Policy<'w> {
             let t = &mut self.t[..hidden];
             kernels::dense(self.path, &w_tau, &code[..td], pre, t, &mut self.scratch.xq)?;
             kernels::dense(self.path, &w_z, z_hat, t, h, &mut self.scratch.xq)?;
-            activation::apply(first.activation, h);
+            kernels::activate(self.path, first.activation, h);
             net.forward_from(1, self.path, h, v, &mut self.scratch)?;
             for (z, dv) in z_hat.iter_mut().zip(v.iter()) {
                 *z += dt * *dv;

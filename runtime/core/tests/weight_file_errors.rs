@@ -221,6 +221,18 @@ fn tensor_data_out_of_bounds_or_misaligned() {
 }
 
 #[test]
+fn huge_dimensions_do_not_overflow() {
+    // Found by the fuzzer: dims whose byte size overflows u64.
+    let err = edited(|b| {
+        let e = entry_offset(b, 0);
+        b[e + entry::DIM0..e + entry::DIM0 + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+        b[e + entry::DIM1..e + entry::DIM1 + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+    })
+    .unwrap_err();
+    assert!(matches!(err, LoadError::BadTensorData { .. }), "{err:?}");
+}
+
+#[test]
 fn configuration_errors_name_the_field() {
     let c = HEADER_LEN;
     let err = edited(|b| {

@@ -4,7 +4,9 @@
 //!   writes a seeded **test fixture** (flagged as such in the file);
 //! - `dreamflow inspect F.dfw` checks a weight file and prints its summary;
 //! - `dreamflow run F.dfw [--ticks N] [--kernels PATH]` loads a file and
-//!   runs the tick on seeded synthetic inputs, printing actions and timing.
+//!   runs the tick on seeded synthetic inputs, printing actions and timing;
+//! - `dreamflow demo` does `run` on the paper-size test fixture in f32, f16
+//!   and int8, built in memory (the default job until trained weights ship).
 
 use clap::{Parser, Subcommand, ValueEnum};
 use dreamflow_core::{Dtype, KernelPath, NetworkId, Policy, WeightFile};
@@ -66,6 +68,12 @@ enum Command {
         /// The `.dfw` file.
         file: PathBuf,
     },
+    /// Run the paper-size test fixture (f32, f16, int8) on synthetic inputs.
+    Demo {
+        /// Ticks per dtype.
+        #[arg(long, default_value_t = 2000)]
+        ticks: usize,
+    },
     /// Load a weight file and run ticks on seeded synthetic inputs.
     Run {
         /// The `.dfw` file.
@@ -123,6 +131,16 @@ fn run(cmd: Command) -> Result<(), String> {
             print_summary(&wf, &policy);
             Ok(())
         }
+        Command::Demo { ticks } => {
+            let model = FloatModel::seeded(paper_spec(1), 1);
+            for dtype in [Dtype::F32, Dtype::F16, Dtype::I8] {
+                let buf = AlignedBuf::new(&model.to_dfw(dtype));
+                let label = format!("paper-size test fixture, {} weights", dtype.name());
+                run_ticks(&label, &buf, ticks, None, 7)?;
+                println!();
+            }
+            Ok(())
+        }
         Command::Run {
             file,
             ticks,
@@ -130,62 +148,70 @@ fn run(cmd: Command) -> Result<(), String> {
             seed,
         } => {
             let buf = AlignedBuf::read(&file).map_err(|e| format!("{}: {e}", file.display()))?;
-            let wf = WeightFile::parse(buf.bytes()).map_err(|e| e.to_string())?;
-            let path = match kernels {
-                Some(name) => {
-                    KernelPath::from_name(&name).ok_or(format!("unknown kernel path `{name}`"))?
-                }
-                None => KernelPath::detect(),
-            };
-            if !path.is_supported() {
-                return Err(format!(
-                    "kernel path `{}` is not supported on this CPU",
-                    path.name()
-                ));
-            }
-            let mut p = Box::new(Policy::with_path(&wf, path).map_err(|e| e.to_string())?);
-            let cfg = p.config().clone();
-            println!(
-                "{}: model `{}` ({}), kernels {}",
-                file.display(),
-                cfg.model_id_str(),
-                if wf.is_trained() {
-                    "trained"
-                } else {
-                    "TEST FIXTURE, not trained"
-                },
-                p.kernel_path().name()
-            );
-            let mut gen = InputGen::new(seed);
-            p.reset_history(&gen.obs(cfg.obs_dim))
-                .map_err(|e| e.to_string())?;
-            let mut worst = 0f64;
-            let mut total = 0f64;
-            let mut faults = 0usize;
-            for t in 0..ticks {
-                let map = gen.height_map(cfg.map.cells(), 0.2);
-                let obs = gen.obs(cfg.obs_dim);
-                let t0 = Instant::now();
-                let out = p.tick(&map, &obs).map_err(|e| e.to_string())?;
-                let dt = t0.elapsed().as_secs_f64() * 1e6;
-                worst = worst.max(dt);
-                total += dt;
-                faults += !out.status.is_ok() as usize;
-                if t < 3 || t + 1 == ticks {
-                    println!(
-                        "tick {t:>6}: vx {:+.4} vy {:+.4} wz {:+.4}  unknown cells {}",
-                        out.action[0], out.action[1], out.action[2], out.status.unknown_cells
-                    );
-                }
-            }
-            println!(
-                "{ticks} ticks: mean {:.1} us, max {:.1} us (wall clock, unpinned; see docs/benchmarks.md), {faults} faulted",
-                total / ticks.max(1) as f64,
-                worst
-            );
-            Ok(())
+            run_ticks(&file.display().to_string(), &buf, ticks, kernels, seed)
         }
     }
+}
+
+/// Loads `buf` and runs `ticks` ticks on seeded synthetic inputs.
+fn run_ticks(
+    label: &str,
+    buf: &AlignedBuf,
+    ticks: usize,
+    kernels: Option<String>,
+    seed: u64,
+) -> Result<(), String> {
+    let wf = WeightFile::parse(buf.bytes()).map_err(|e| e.to_string())?;
+    let path = match kernels {
+        Some(name) => {
+            KernelPath::from_name(&name).ok_or(format!("unknown kernel path `{name}`"))?
+        }
+        None => KernelPath::detect(),
+    };
+    if !path.is_supported() {
+        return Err(format!(
+            "kernel path `{}` is not supported on this CPU",
+            path.name()
+        ));
+    }
+    let mut p = Box::new(Policy::with_path(&wf, path).map_err(|e| e.to_string())?);
+    let cfg = p.config().clone();
+    println!(
+        "{label}: model `{}` ({}), kernels {}",
+        cfg.model_id_str(),
+        if wf.is_trained() {
+            "trained"
+        } else {
+            "TEST FIXTURE, not trained"
+        },
+        p.kernel_path().name()
+    );
+    let mut gen = InputGen::new(seed);
+    p.reset_history(&gen.obs(cfg.obs_dim))
+        .map_err(|e| e.to_string())?;
+    let (mut worst, mut total, mut faults) = (0f64, 0f64, 0usize);
+    for t in 0..ticks {
+        let map = gen.height_map(cfg.map.cells(), 0.2);
+        let obs = gen.obs(cfg.obs_dim);
+        let t0 = Instant::now();
+        let out = p.tick(&map, &obs).map_err(|e| e.to_string())?;
+        let dt = t0.elapsed().as_secs_f64() * 1e6;
+        worst = worst.max(dt);
+        total += dt;
+        faults += !out.status.is_ok() as usize;
+        if t < 3 || t + 1 == ticks {
+            println!(
+                "tick {t:>6}: vx {:+.4} vy {:+.4} wz {:+.4}  unknown cells {}",
+                out.action[0], out.action[1], out.action[2], out.status.unknown_cells
+            );
+        }
+    }
+    println!(
+        "{ticks} ticks: mean {:.1} us, max {:.1} us (wall clock, unpinned; benchmark: docs/benchmarks.md), {faults} faulted",
+        total / ticks.max(1) as f64,
+        worst
+    );
+    Ok(())
 }
 
 fn print_summary(wf: &WeightFile<'_>, p: &Policy<'_>) {

@@ -220,7 +220,7 @@ fn put_f32(b: &mut [u8], at: usize, v: f32) {
 }
 
 fn align(b: &mut Vec<u8>) {
-    while b.len() as u64 % layout::DATA_ALIGN != 0 {
+    while !(b.len() as u64).is_multiple_of(layout::DATA_ALIGN) {
         b.push(0);
     }
 }

@@ -60,7 +60,10 @@ pub fn silu_fast(x: f32) -> f32 {
 }
 
 /// Applies an activation in place with the fast functions. The loop shape
-/// depends only on `v.len()`.
+/// depends only on `v.len()`. Inlined into each kernel path, so it is
+/// vectorized for that path's instruction set with bit-identical results
+/// (the same IEEE operations per element, no reassociation).
+#[inline(always)]
 pub fn apply(act: Activation, v: &mut [f32]) {
     match act {
         Activation::Identity => {}

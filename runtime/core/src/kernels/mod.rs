@@ -17,6 +17,7 @@ mod neon;
 mod x86;
 
 use crate::error::{check_len, StageError};
+use crate::weight_file::layout::Activation;
 use half::f16;
 
 /// A row-major matrix view: element `(j, i)` is `data[j * stride + i]`.
@@ -125,17 +126,21 @@ pub enum KernelPath {
     Avx2,
     /// x86-64 AVX-512 F + BW.
     Avx512,
+    /// x86-64 AVX-512 F + BW + VNNI (int8 layers use `vpdpwssd`; f32 and
+    /// f16 layers are those of `Avx512`).
+    Avx512Vnni,
     /// aarch64 NEON (f16 weights fall back to the portable kernel).
     Neon,
 }
 
 impl KernelPath {
     /// Every path, supported or not.
-    pub const ALL: [Self; 5] = [
+    pub const ALL: [Self; 6] = [
         Self::Reference,
         Self::Portable,
         Self::Avx2,
         Self::Avx512,
+        Self::Avx512Vnni,
         Self::Neon,
     ];
 
@@ -146,6 +151,7 @@ impl KernelPath {
             Self::Portable => "portable",
             Self::Avx2 => "avx2",
             Self::Avx512 => "avx512",
+            Self::Avx512Vnni => "avx512-vnni",
             Self::Neon => "neon",
         }
     }
@@ -160,9 +166,11 @@ impl KernelPath {
         match self {
             Self::Reference | Self::Portable => true,
             #[cfg(target_arch = "x86_64")]
-            Self::Avx2 => x86::detect().0,
+            Self::Avx2 => x86::detect().avx2,
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512 => x86::detect().1,
+            Self::Avx512 => x86::detect().avx512,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512Vnni => x86::detect().avx512_vnni,
             #[cfg(target_arch = "aarch64")]
             Self::Neon => true,
             #[allow(unreachable_patterns)]
@@ -170,10 +178,10 @@ impl KernelPath {
         }
     }
 
-    /// The fastest supported path: AVX-512, then AVX2, on x86-64; NEON on
-    /// aarch64; otherwise portable.
+    /// The fastest supported path: AVX-512 VNNI, AVX-512, then AVX2 on
+    /// x86-64; NEON on aarch64; otherwise portable.
     pub fn detect() -> Self {
-        [Self::Avx512, Self::Avx2, Self::Neon]
+        [Self::Avx512Vnni, Self::Avx512, Self::Avx2, Self::Neon]
             .into_iter()
             .find(|p| p.is_supported())
             .unwrap_or(Self::Portable)
@@ -232,11 +240,35 @@ pub fn dense(
             check_len("int8 scratch", xq.len().min(cols), cols)?;
             check_len("int8 scales", scales.len().min(rows), rows)?;
             let xq = &mut xq[..cols];
-            let s = quantize::quantize(x, xq);
+            let s = quantize_for(path, x, xq);
             dense_i8(path, q, scales, xq, s, bias, y);
         }
     }
     Ok(())
+}
+
+fn quantize_for(path: KernelPath, x: &[f32], xq: &mut [i16]) -> f32 {
+    match path {
+        // SAFETY: `Kernels` proves the path is supported.
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx2 => unsafe { x86::quantize_avx2(x, xq) },
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx512 | KernelPath::Avx512Vnni => unsafe { x86::quantize_avx512(x, xq) },
+        _ => quantize::quantize(x, xq),
+    }
+}
+
+/// Applies an activation in place, vectorized for the kernel path; the
+/// results are bit-identical on every path ([`activation::apply`]).
+pub fn activate(kernels: Kernels, act: Activation, v: &mut [f32]) {
+    match kernels.0 {
+        // SAFETY: `Kernels` proves the path is supported.
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx2 => unsafe { x86::activate_avx2(act, v) },
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx512 | KernelPath::Avx512Vnni => unsafe { x86::activate_avx512(act, v) },
+        _ => activation::apply(act, v),
+    }
 }
 
 fn dense_f32(path: KernelPath, m: MatRef<'_, f32>, x: &[f32], b: &[f32], y: &mut [f32]) {
@@ -246,7 +278,7 @@ fn dense_f32(path: KernelPath, m: MatRef<'_, f32>, x: &[f32], b: &[f32], y: &mut
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx2 => unsafe { x86::dense_f32_avx2(m, x, b, y) },
         #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx512 => unsafe { x86::dense_f32_avx512(m, x, b, y) },
+        KernelPath::Avx512 | KernelPath::Avx512Vnni => unsafe { x86::dense_f32_avx512(m, x, b, y) },
         #[cfg(target_arch = "aarch64")]
         KernelPath::Neon => unsafe { neon::dense_f32_neon(m, x, b, y) },
         _ => portable::dense_f32(m, x, b, y),
@@ -260,7 +292,7 @@ fn dense_f16(path: KernelPath, m: MatRef<'_, f16>, x: &[f32], b: &[f32], y: &mut
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx2 => unsafe { x86::dense_f16_avx2(m, x, b, y) },
         #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx512 => unsafe { x86::dense_f16_avx512(m, x, b, y) },
+        KernelPath::Avx512 | KernelPath::Avx512Vnni => unsafe { x86::dense_f16_avx512(m, x, b, y) },
         _ => portable::dense_f16(m, x, b, y),
     }
 }
@@ -282,6 +314,8 @@ fn dense_i8(
         KernelPath::Avx2 => unsafe { x86::dense_i8_avx2(q, scales, xq, s, b, y) },
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx512 => unsafe { x86::dense_i8_avx512(q, scales, xq, s, b, y) },
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx512Vnni => unsafe { x86::dense_i8_avx512_vnni(q, scales, xq, s, b, y) },
         #[cfg(target_arch = "aarch64")]
         KernelPath::Neon => unsafe { neon::dense_i8_neon(q, scales, xq, s, b, y) },
         _ => portable::dense_i8(q, scales, xq, s, b, y),

@@ -27,6 +27,7 @@ pub const MIN_RANGE: f32 = 1e-30;
 /// vector gets a tiny scale and all-zero codes. Inputs must be finite (the
 /// pipeline sanitizes them); a non-finite input yields a non-finite scale,
 /// which the final output check catches.
+#[inline(always)]
 pub fn quantize(x: &[f32], out: &mut [i16]) -> f32 {
     let mut max_abs = 0f32;
     for &v in x {

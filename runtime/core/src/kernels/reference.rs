@@ -2,6 +2,8 @@
 //! against. Written for the reader, not for speed; they define the math:
 //! `y[j] = sum_i W[j][i] * x[i] + b[j]` with `W[j][i] = w[j * stride + i]`.
 
+#![allow(clippy::needless_range_loop)]
+
 use super::MatRef;
 use half::f16;
 

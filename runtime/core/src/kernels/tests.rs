@@ -195,6 +195,7 @@ macro_rules! kernel_suite {
 kernel_suite!(portable_path, KernelPath::Portable);
 kernel_suite!(avx2_path, KernelPath::Avx2);
 kernel_suite!(avx512_path, KernelPath::Avx512);
+kernel_suite!(avx512_vnni_path, KernelPath::Avx512Vnni);
 kernel_suite!(neon_path, KernelPath::Neon);
 
 #[test]
@@ -238,4 +239,25 @@ fn matref_rejects_out_of_bounds_views() {
     assert!(MatRef::new(&w, 3, 4, 4).is_none());
     assert!(MatRef::new(&w, 2, 4, 5).unwrap().columns(1, 3).is_some());
     assert!(MatRef::new(&w, 2, 4, 5).unwrap().columns(1, 4).is_none());
+}
+
+#[test]
+fn activations_are_bit_identical_on_every_path() {
+    use crate::weight_file::layout::Activation::*;
+    let x: Vec<f32> = (0..1000).map(|i| (i as f32 - 500.0) * 0.037).collect();
+    for act in [Identity, Relu, Elu, Tanh, Silu] {
+        let mut want = x.clone();
+        activation::apply(act, &mut want);
+        for path in KernelPath::ALL {
+            if let Some(k) = Kernels::new(path) {
+                let mut got = x.clone();
+                activate(k, act, &mut got);
+                let same = got
+                    .iter()
+                    .zip(&want)
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(same, "{act:?} on {path:?}");
+            }
+        }
+    }
 }

@@ -14,6 +14,8 @@
 
 use super::reference::requantize;
 use super::MatRef;
+use super::{activation, quantize};
+use crate::weight_file::layout::Activation;
 use core::arch::x86_64::*;
 use half::f16;
 
@@ -31,7 +33,7 @@ fn widen_f16(v: f16) -> f32 {
 /// `$ld` loads `$w` weights as f32 lanes, `$ldx` loads `$w` inputs.
 macro_rules! dense_float {
     ($name:ident, $feat:literal, $t:ty, $w:literal, $vec:ty, $ld:ident, $ldx:ident,
-     $zero:ident, $fma:ident, $add:ident, $hsum:ident, $widen:ident) => {
+     $zero:ident, $fma:ident, $add:ident, $hsum:ident, $reduce4:ident, $widen:ident) => {
         /// Dense layer `y = W x + b` (see the module doc for the contract).
         ///
         /// # Safety
@@ -64,12 +66,17 @@ macro_rules! dense_float {
                     }
                     i += 2 * $w;
                 }
-                for k in 0..4 {
-                    let mut s = $hsum($add(a[2 * k], a[2 * k + 1]));
+                let mut s = $reduce4(
+                    $add(a[0], a[1]),
+                    $add(a[2], a[3]),
+                    $add(a[4], a[5]),
+                    $add(a[6], a[7]),
+                );
+                for (k, sk) in s.iter_mut().enumerate() {
                     for t in body..cols {
-                        s += $widen(*r[k].add(t)) * *xp.add(t);
+                        *sk += $widen(*r[k].add(t)) * *xp.add(t);
                     }
-                    *yp.add(j + k) = s + *bp.add(j + k);
+                    *yp.add(j + k) = *sk + *bp.add(j + k);
                 }
                 j += 4;
             }
@@ -98,7 +105,7 @@ macro_rules! dense_float {
 /// multiplied pairwise with the i16 inputs into i32 lanes (`pmaddwd`).
 macro_rules! dense_int8 {
     ($name:ident, $feat:literal, $w:literal, $vec:ty, $ldw:ident, $ldx:ident,
-     $zero:ident, $madd:ident, $add:ident, $hsum:ident) => {
+     $zero:ident, $madd:ident, $hsum:ident, $reduce4:ident) => {
         /// int8 dense layer (see `kernels::quantize` for the arithmetic).
         ///
         /// # Safety
@@ -116,34 +123,61 @@ macro_rules! dense_int8 {
             let (rows, cols, stride) = (w.rows, w.cols, w.stride);
             let wp = w.data.as_ptr();
             let xp = xq.as_ptr();
+            let yp = y.as_mut_ptr();
             let body = cols / $w * $w;
+            let tail = |r: *const i8| {
+                let mut s = 0i32;
+                for t in body..cols {
+                    s += *r.add(t) as i32 * *xp.add(t) as i32;
+                }
+                s
+            };
             let mut j = 0;
-            while j < rows {
-                let n = if j + 4 <= rows { 4 } else { 1 };
-                let mut a: [$vec; 4] = [$zero(); 4];
+            while j + 4 <= rows {
+                let r = [
+                    wp.add(j * stride),
+                    wp.add((j + 1) * stride),
+                    wp.add((j + 2) * stride),
+                    wp.add((j + 3) * stride),
+                ];
+                let (mut a0, mut a1, mut a2, mut a3) = ($zero(), $zero(), $zero(), $zero());
                 let mut i = 0;
                 while i < body {
                     let xv = $ldx(xp.add(i));
-                    for k in 0..n {
-                        let r = wp.add((j + k) * stride + i);
-                        a[k] = $add(a[k], $madd($ldw(r), xv));
-                    }
+                    a0 = $madd(a0, $ldw(r[0].add(i)), xv);
+                    a1 = $madd(a1, $ldw(r[1].add(i)), xv);
+                    a2 = $madd(a2, $ldw(r[2].add(i)), xv);
+                    a3 = $madd(a3, $ldw(r[3].add(i)), xv);
                     i += $w;
                 }
-                for k in 0..n {
-                    let r = wp.add((j + k) * stride);
-                    let mut s = $hsum(a[k]);
-                    for t in body..cols {
-                        s += *r.add(t) as i32 * *xp.add(t) as i32;
-                    }
-                    *y.get_unchecked_mut(j + k) = requantize(
-                        s,
+                let s = $reduce4(a0, a1, a2, a3);
+                for k in 0..4 {
+                    let acc = s[k] + tail(r[k]);
+                    *yp.add(j + k) = requantize(
+                        acc,
                         *scales.get_unchecked(j + k),
                         x_scale,
                         *bias.get_unchecked(j + k),
                     );
                 }
-                j += n;
+                j += 4;
+            }
+            while j < rows {
+                let r = wp.add(j * stride);
+                let mut a0 = $zero();
+                let mut i = 0;
+                while i < body {
+                    a0 = $madd(a0, $ldw(r.add(i)), $ldx(xp.add(i)));
+                    i += $w;
+                }
+                let acc = $hsum(a0) + tail(r);
+                *yp.add(j) = requantize(
+                    acc,
+                    *scales.get_unchecked(j),
+                    x_scale,
+                    *bias.get_unchecked(j),
+                );
+                j += 1;
             }
         }
     };
@@ -201,13 +235,28 @@ unsafe fn ld_i16x16(p: *const i16) -> __m256i {
 }
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
-unsafe fn madd_256(a: __m256i, b: __m256i) -> __m256i {
-    _mm256_madd_epi16(a, b)
+unsafe fn madd_256(acc: __m256i, w: __m256i, x: __m256i) -> __m256i {
+    _mm256_add_epi32(acc, _mm256_madd_epi16(w, x))
 }
+/// Four row sums at once: `[sum(a), sum(b), sum(c), sum(d)]`.
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
-unsafe fn add_epi32_256(a: __m256i, b: __m256i) -> __m256i {
-    _mm256_add_epi32(a, b)
+unsafe fn reduce4_ps256(a: __m256, b: __m256, c: __m256, d: __m256) -> [f32; 4] {
+    let h = _mm256_hadd_ps(_mm256_hadd_ps(a, b), _mm256_hadd_ps(c, d));
+    let s = _mm_add_ps(_mm256_castps256_ps128(h), _mm256_extractf128_ps(h, 1));
+    let mut out = [0f32; 4];
+    _mm_storeu_ps(out.as_mut_ptr(), s);
+    out
+}
+/// Four row sums at once (i32).
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn reduce4_epi32_256(a: __m256i, b: __m256i, c: __m256i, d: __m256i) -> [i32; 4] {
+    let h = _mm256_hadd_epi32(_mm256_hadd_epi32(a, b), _mm256_hadd_epi32(c, d));
+    let s = _mm_add_epi32(_mm256_castsi256_si128(h), _mm256_extracti128_si256(h, 1));
+    let mut out = [0i32; 4];
+    _mm_storeu_si128(out.as_mut_ptr() as *mut __m128i, s);
+    out
 }
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
@@ -230,6 +279,7 @@ dense_float!(
     fma_ps256,
     add_ps256,
     hsum_ps256,
+    reduce4_ps256,
     widen_f32
 );
 dense_float!(
@@ -244,6 +294,7 @@ dense_float!(
     fma_ps256,
     add_ps256,
     hsum_ps256,
+    reduce4_ps256,
     widen_f16
 );
 dense_int8!(
@@ -255,76 +306,97 @@ dense_int8!(
     ld_i16x16,
     zero_si256,
     madd_256,
-    add_epi32_256,
-    hsum_epi32_256
+    hsum_epi32_256,
+    reduce4_epi32_256
 );
 
 // ---------- AVX-512 helpers ----------
 
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 unsafe fn zero_ps512() -> __m512 {
     _mm512_setzero_ps()
 }
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 unsafe fn fma_ps512(a: __m512, b: __m512, c: __m512) -> __m512 {
     _mm512_fmadd_ps(a, b, c)
 }
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 unsafe fn add_ps512(a: __m512, b: __m512) -> __m512 {
     _mm512_add_ps(a, b)
 }
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 unsafe fn hsum_ps512(v: __m512) -> f32 {
     _mm512_reduce_add_ps(v)
 }
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 unsafe fn ld_f32x16(p: *const f32) -> __m512 {
     _mm512_loadu_ps(p)
 }
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 unsafe fn ld_f16x16(p: *const f16) -> __m512 {
     _mm512_cvtph_ps(_mm256_loadu_si256(p as *const __m256i))
 }
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 unsafe fn zero_si512() -> __m512i {
     _mm512_setzero_si512()
 }
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 unsafe fn ld_i8x32(p: *const i8) -> __m512i {
     _mm512_cvtepi8_epi16(_mm256_loadu_si256(p as *const __m256i))
 }
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 unsafe fn ld_i16x32(p: *const i16) -> __m512i {
     _mm512_loadu_si512(p as *const __m512i)
 }
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
-unsafe fn madd_512(a: __m512i, b: __m512i) -> __m512i {
-    _mm512_madd_epi16(a, b)
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+unsafe fn madd_512(acc: __m512i, w: __m512i, x: __m512i) -> __m512i {
+    _mm512_add_epi32(acc, _mm512_madd_epi16(w, x))
 }
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
-unsafe fn add_epi32_512(a: __m512i, b: __m512i) -> __m512i {
-    _mm512_add_epi32(a, b)
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+unsafe fn half_ps512(v: __m512) -> __m256 {
+    let hi = _mm256_castpd_ps(_mm512_extractf64x4_pd(_mm512_castps_pd(v), 1));
+    _mm256_add_ps(_mm512_castps512_ps256(v), hi)
 }
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw")]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+unsafe fn reduce4_ps512(a: __m512, b: __m512, c: __m512, d: __m512) -> [f32; 4] {
+    reduce4_ps256(half_ps512(a), half_ps512(b), half_ps512(c), half_ps512(d))
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+unsafe fn half_epi32_512(v: __m512i) -> __m256i {
+    _mm256_add_epi32(_mm512_castsi512_si256(v), _mm512_extracti64x4_epi64(v, 1))
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+unsafe fn reduce4_epi32_512(a: __m512i, b: __m512i, c: __m512i, d: __m512i) -> [i32; 4] {
+    reduce4_epi32_256(
+        half_epi32_512(a),
+        half_epi32_512(b),
+        half_epi32_512(c),
+        half_epi32_512(d),
+    )
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 unsafe fn hsum_epi32_512(v: __m512i) -> i32 {
     _mm512_reduce_add_epi32(v)
 }
 
 dense_float!(
     dense_f32_avx512,
-    "avx512f,avx512bw",
+    "avx512f,avx512bw,avx2,fma,f16c",
     f32,
     16,
     __m512,
@@ -334,11 +406,12 @@ dense_float!(
     fma_ps512,
     add_ps512,
     hsum_ps512,
+    reduce4_ps512,
     widen_f32
 );
 dense_float!(
     dense_f16_avx512,
-    "avx512f,avx512bw",
+    "avx512f,avx512bw,avx2,fma,f16c",
     f16,
     16,
     __m512,
@@ -348,23 +421,94 @@ dense_float!(
     fma_ps512,
     add_ps512,
     hsum_ps512,
+    reduce4_ps512,
     widen_f16
 );
 dense_int8!(
     dense_i8_avx512,
-    "avx512f,avx512bw",
+    "avx512f,avx512bw,avx2,fma,f16c",
     32,
     __m512i,
     ld_i8x32,
     ld_i16x32,
     zero_si512,
     madd_512,
-    add_epi32_512,
-    hsum_epi32_512
+    hsum_epi32_512,
+    reduce4_epi32_512
 );
 
+// ---------- AVX-512 VNNI (vpdpwssd: multiply pairs and accumulate) ----------
+
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni,avx2,fma,f16c")]
+unsafe fn dpwssd_512(acc: __m512i, w: __m512i, x: __m512i) -> __m512i {
+    _mm512_dpwssd_epi32(acc, w, x)
+}
+
+dense_int8!(
+    dense_i8_avx512_vnni,
+    "avx512f,avx512bw,avx512vnni,avx2,fma,f16c",
+    32,
+    __m512i,
+    ld_i8x32,
+    ld_i16x32,
+    zero_si512,
+    dpwssd_512,
+    hsum_epi32_512,
+    reduce4_epi32_512
+);
+
+// ---------- element-wise passes, vectorized per path ----------
+
+/// [`quantize::quantize`] compiled for AVX2 (bit-identical results).
+///
+/// # Safety
+/// The CPU supports AVX2, FMA and F16C.
+#[target_feature(enable = "avx2,fma,f16c")]
+pub unsafe fn quantize_avx2(x: &[f32], out: &mut [i16]) -> f32 {
+    quantize::quantize(x, out)
+}
+
+/// [`quantize::quantize`] compiled for AVX-512 (bit-identical results).
+///
+/// # Safety
+/// The CPU supports AVX-512 F and BW.
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+pub unsafe fn quantize_avx512(x: &[f32], out: &mut [i16]) -> f32 {
+    quantize::quantize(x, out)
+}
+
+/// [`activation::apply`] compiled for AVX2 (bit-identical results).
+///
+/// # Safety
+/// The CPU supports AVX2, FMA and F16C.
+#[target_feature(enable = "avx2,fma,f16c")]
+pub unsafe fn activate_avx2(act: Activation, v: &mut [f32]) {
+    activation::apply(act, v)
+}
+
+/// [`activation::apply`] compiled for AVX-512 (bit-identical results).
+///
+/// # Safety
+/// The CPU supports AVX-512 F and BW.
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+pub unsafe fn activate_avx512(act: Activation, v: &mut [f32]) {
+    activation::apply(act, v)
+}
+
+/// CPU capabilities relevant to the kernel paths.
+#[derive(Clone, Copy, Debug)]
+pub struct Features {
+    /// AVX2 + FMA + F16C, with OS support for YMM state.
+    pub avx2: bool,
+    /// AVX-512 F + BW, with OS support for ZMM state.
+    pub avx512: bool,
+    /// AVX-512 VNNI on top of `avx512`.
+    pub avx512_vnni: bool,
+}
+
 /// Feature flags read from CPUID and XCR0 (no std needed).
-pub fn detect() -> (bool, bool) {
+pub fn detect() -> Features {
     // SAFETY: CPUID is available on every x86-64 CPU.
     #[allow(unused_unsafe)]
     let (l1, l7) = unsafe { (__cpuid_count(1, 0), __cpuid_count(7, 0)) };
@@ -375,15 +519,25 @@ pub fn detect() -> (bool, bool) {
     let avx2 = l7.ebx & (1 << 5) != 0;
     let avx512f = l7.ebx & (1 << 16) != 0;
     let avx512bw = l7.ebx & (1 << 30) != 0;
+    let vnni = l7.ecx & (1 << 11) != 0;
     if !osxsave {
-        return (false, false);
+        return Features {
+            avx2: false,
+            avx512: false,
+            avx512_vnni: false,
+        };
     }
     // SAFETY: OSXSAVE is set, so XGETBV is available.
     let xcr0 = unsafe { xgetbv0() };
     let os_avx = xcr0 & 0b110 == 0b110;
     let os_avx512 = xcr0 & 0b1110_0110 == 0b1110_0110;
     let has_avx2 = os_avx && avx && avx2 && fma && f16c;
-    (has_avx2, has_avx2 && os_avx512 && avx512f && avx512bw)
+    let has_avx512 = has_avx2 && os_avx512 && avx512f && avx512bw;
+    Features {
+        avx2: has_avx2,
+        avx512: has_avx512,
+        avx512_vnni: has_avx512 && vnni,
+    }
 }
 
 #[target_feature(enable = "xsave")]

@@ -57,7 +57,7 @@ impl<'a> WeightFile<'a> {
         if cfg!(target_endian = "big") {
             return Err(LoadError::BigEndianTarget);
         }
-        if bytes.as_ptr() as usize % 8 != 0 {
+        if !(bytes.as_ptr() as usize).is_multiple_of(8) {
             return Err(LoadError::MisalignedBuffer);
         }
         let avail = bytes.len() as u64;
@@ -140,7 +140,7 @@ impl<'a> WeightFile<'a> {
 
         let table_offset = u32_at(bytes, hdr::TABLE_OFFSET) as u64;
         let tensor_count = u32_at(bytes, hdr::TENSOR_COUNT) as u64;
-        if table_offset < config_end || table_offset % 8 != 0 {
+        if table_offset < config_end || !table_offset.is_multiple_of(8) {
             return Err(LoadError::InvalidField {
                 field: "table_offset",
                 value: table_offset,
@@ -163,7 +163,7 @@ impl<'a> WeightFile<'a> {
         }
         let data_offset = u64_at(bytes, hdr::DATA_OFFSET);
         if data_offset < table_end
-            || data_offset % layout::DATA_ALIGN != 0
+            || !data_offset.is_multiple_of(layout::DATA_ALIGN)
             || data_offset > file_len
         {
             return Err(LoadError::InvalidField {
@@ -246,7 +246,15 @@ impl<'a> WeightFile<'a> {
         };
         let offset = u64_at(e, entry::DATA_OFFSET);
         let len = u64_at(e, entry::DATA_LEN);
-        let data = self.region(name, offset, len, shape.elements() * dtype.size())?;
+        let want = shape
+            .elements()
+            .checked_mul(dtype.size())
+            .ok_or(LoadError::BadTensorData {
+                tensor: name,
+                offset,
+                len,
+            })?;
+        let data = self.region(name, offset, len, want)?;
         let scale_offset = u64_at(e, entry::SCALE_OFFSET);
         let scales = match dtype {
             Dtype::I8 => Some(self.region(name, scale_offset, d0 as u64 * 4, d0 as u64 * 4)?),
@@ -283,7 +291,7 @@ impl<'a> WeightFile<'a> {
         let end = offset.checked_add(len).ok_or(bad)?;
         if len != want
             || offset < self.data_offset
-            || offset % layout::DATA_ALIGN != 0
+            || !offset.is_multiple_of(layout::DATA_ALIGN)
             || end > self.bytes.len() as u64
         {
             return Err(bad);

@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Installs everything the tests need, idempotently: Debian packages
+# (valgrind, qemu-user, the aarch64 cross linker and libc), Rust targets
+# (aarch64-unknown-linux-gnu, thumbv7em-none-eabihf), rustfmt and clippy,
+# and cargo-fuzz for the nightly toolchain. Safe to run on every CI run.
+set -euo pipefail
+
+need_apt=()
+command -v valgrind >/dev/null || need_apt+=(valgrind)
+command -v qemu-aarch64 >/dev/null || need_apt+=(qemu-user)
+command -v aarch64-linux-gnu-gcc >/dev/null || need_apt+=(gcc-aarch64-linux-gnu)
+[ -e /usr/aarch64-linux-gnu/lib/libc.so.6 ] || need_apt+=(libc6-dev-arm64-cross)
+if [ ${#need_apt[@]} -gt 0 ]; then
+  echo "setup: installing Debian packages: ${need_apt[*]}"
+  SUDO=""; [ "$(id -u)" = 0 ] || SUDO=sudo
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}" >/dev/null
+fi
+
+installed_targets=$(rustup target list --installed)
+for t in aarch64-unknown-linux-gnu thumbv7em-none-eabihf; do
+  grep -qx "$t" <<<"$installed_targets" || { echo "setup: rustup target add $t"; rustup target add "$t"; }
+done
+rustup component list --installed | grep -q '^rustfmt' || rustup component add rustfmt
+rustup component list --installed | grep -q '^clippy' || rustup component add clippy
+
+if rustup toolchain list | grep -q '^nightly'; then
+  command -v cargo-fuzz >/dev/null || { echo "setup: cargo install cargo-fuzz"; cargo install cargo-fuzz --locked -q; }
+else
+  echo "setup: WARNING: no nightly toolchain; the fuzz smoke run will be skipped"
+fi
+echo "setup: ok"

@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# All the tests, as README.md gives them and .ci/run calls them:
+#   1. setup (installs what is missing)
+#   2. formatting and lints (rustfmt; clippy with warnings denied, host and aarch64)
+#   3. the workspace tests on x86-64 (kernels vs reference, pipeline vs oracle,
+#      weight-file faults, zero allocation, callgrind instruction counts)
+#   4. the core's tests on aarch64 under qemu-user (NEON kernels)
+#   5. the core built for thumbv7em-none-eabihf (no_std, no allocator), and a
+#      no_std static library linking it
+#   6. a 30-second fuzz run of the weight-file parser (nightly + cargo-fuzz)
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+step() { printf '\n==> %s\n' "$*"; }
+
+step "setup"
+bash tools/ci/setup.sh
+
+step "rustfmt"
+cargo fmt --all -- --check
+
+step "clippy (x86-64, warnings denied)"
+cargo clippy --workspace --all-targets --locked -- -D warnings
+
+step "clippy (aarch64 core, warnings denied)"
+cargo clippy -p dreamflow-core --target aarch64-unknown-linux-gnu --all-targets --locked -- -D warnings
+
+step "tests (x86-64)"
+cargo test --workspace --locked
+
+step "core tests (aarch64 under qemu-user)"
+cargo test -p dreamflow-core --target aarch64-unknown-linux-gnu --locked
+
+step "core build (thumbv7em-none-eabihf: no_std, no allocator)"
+cargo build -p dreamflow-core --target thumbv7em-none-eabihf --release --locked
+(cd firmware_tests/embedded_probe && cargo build --target thumbv7em-none-eabihf --release --locked)
+
+step "fuzz smoke run (weight-file parser, 30 s)"
+if rustup toolchain list | grep -q '^nightly' && command -v cargo-fuzz >/dev/null; then
+  corpus=runtime/core/fuzz/corpus/weight_file
+  mkdir -p "$corpus"
+  cargo run -q --release -p dreamflow-cli -- fixture --size small --out "$corpus/small-f32.dfw" >/dev/null
+  cargo run -q --release -p dreamflow-cli -- fixture --size small --dtype int8 --out "$corpus/small-int8.dfw" >/dev/null
+  (cd runtime/core/fuzz && cargo +nightly fuzz run weight_file -- -max_total_time=30 -max_len=16384)
+else
+  echo "SKIP: fuzz smoke run needs the nightly toolchain and cargo-fuzz"
+fi
+
+step "all tests passed"
