@@ -1,13 +1,32 @@
 //! aarch64 NEON kernels (the Jetson's path; NEON is part of the aarch64
 //! baseline, so no detection is needed). f32 and int8 have NEON kernels;
-//! f16 weights use the portable kernel here. Same bounds contract and same
-//! shape as `x86.rs`: four rows at a time, two accumulators per row.
+//! f16 weights use the portable kernel here. Same bounds contract and the
+//! same shape as `x86.rs`: four rows at a time with fixed registers, then
+//! one row at a time; column tails in scalar code.
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
 use super::reference::requantize;
 use super::MatRef;
 use core::arch::aarch64::*;
+
+#[inline(always)]
+unsafe fn dot_tail_f32(r: *const f32, x: *const f32, from: usize, to: usize) -> f32 {
+    let mut s = 0f32;
+    for t in from..to {
+        s += *r.add(t) * *x.add(t);
+    }
+    s
+}
+
+#[inline(always)]
+unsafe fn dot_tail_i8(r: *const i8, x: *const i16, from: usize, to: usize) -> i32 {
+    let mut s = 0i32;
+    for t in from..to {
+        s += *r.add(t) as i32 * *x.add(t) as i32;
+    }
+    s
+}
 
 /// f32 dense layer.
 ///
@@ -17,32 +36,63 @@ pub unsafe fn dense_f32_neon(w: MatRef<'_, f32>, x: &[f32], bias: &[f32], y: &mu
     let (rows, cols, stride) = (w.rows, w.cols, w.stride);
     let wp = w.data.as_ptr();
     let xp = x.as_ptr();
+    let yp = y.as_mut_ptr();
+    let bp = bias.as_ptr();
     let body = cols / 8 * 8;
     let mut j = 0;
-    while j < rows {
-        let n = if j + 4 <= rows { 4 } else { 1 };
-        let mut a = [vdupq_n_f32(0.0); 8];
+    while j + 4 <= rows {
+        let r0 = wp.add(j * stride);
+        let r1 = wp.add((j + 1) * stride);
+        let r2 = wp.add((j + 2) * stride);
+        let r3 = wp.add((j + 3) * stride);
+        let z = vdupq_n_f32(0.0);
+        let (mut a0, mut a1, mut a2, mut a3) = (z, z, z, z);
+        let (mut b0, mut b1, mut b2, mut b3) = (z, z, z, z);
         let mut i = 0;
         while i < body {
             let x0 = vld1q_f32(xp.add(i));
             let x1 = vld1q_f32(xp.add(i + 4));
-            for k in 0..n {
-                let r = wp.add((j + k) * stride + i);
-                a[2 * k] = vfmaq_f32(a[2 * k], vld1q_f32(r), x0);
-                a[2 * k + 1] = vfmaq_f32(a[2 * k + 1], vld1q_f32(r.add(4)), x1);
-            }
+            a0 = vfmaq_f32(a0, vld1q_f32(r0.add(i)), x0);
+            b0 = vfmaq_f32(b0, vld1q_f32(r0.add(i + 4)), x1);
+            a1 = vfmaq_f32(a1, vld1q_f32(r1.add(i)), x0);
+            b1 = vfmaq_f32(b1, vld1q_f32(r1.add(i + 4)), x1);
+            a2 = vfmaq_f32(a2, vld1q_f32(r2.add(i)), x0);
+            b2 = vfmaq_f32(b2, vld1q_f32(r2.add(i + 4)), x1);
+            a3 = vfmaq_f32(a3, vld1q_f32(r3.add(i)), x0);
+            b3 = vfmaq_f32(b3, vld1q_f32(r3.add(i + 4)), x1);
             i += 8;
         }
-        for k in 0..n {
-            let r = wp.add((j + k) * stride);
-            let mut s = vaddvq_f32(vaddq_f32(a[2 * k], a[2 * k + 1]));
-            for t in body..cols {
-                s += *r.add(t) * *xp.add(t);
-            }
-            *y.get_unchecked_mut(j + k) = s + *bias.get_unchecked(j + k);
+        let sums = [
+            vaddvq_f32(vaddq_f32(a0, b0)) + dot_tail_f32(r0, xp, body, cols),
+            vaddvq_f32(vaddq_f32(a1, b1)) + dot_tail_f32(r1, xp, body, cols),
+            vaddvq_f32(vaddq_f32(a2, b2)) + dot_tail_f32(r2, xp, body, cols),
+            vaddvq_f32(vaddq_f32(a3, b3)) + dot_tail_f32(r3, xp, body, cols),
+        ];
+        for (k, s) in sums.into_iter().enumerate() {
+            *yp.add(j + k) = s + *bp.add(j + k);
         }
-        j += n;
+        j += 4;
     }
+    while j < rows {
+        let r = wp.add(j * stride);
+        let (mut a, mut b) = (vdupq_n_f32(0.0), vdupq_n_f32(0.0));
+        let mut i = 0;
+        while i < body {
+            a = vfmaq_f32(a, vld1q_f32(r.add(i)), vld1q_f32(xp.add(i)));
+            b = vfmaq_f32(b, vld1q_f32(r.add(i + 4)), vld1q_f32(xp.add(i + 4)));
+            i += 8;
+        }
+        let s = vaddvq_f32(vaddq_f32(a, b)) + dot_tail_f32(r, xp, body, cols);
+        *yp.add(j) = s + *bp.add(j);
+        j += 1;
+    }
+}
+
+#[inline(always)]
+unsafe fn mla8(acc: int32x4_t, r: *const i8, xv: int16x8_t) -> int32x4_t {
+    let wv = vmovl_s8(vld1_s8(r));
+    let acc = vmlal_s16(acc, vget_low_s16(wv), vget_low_s16(xv));
+    vmlal_high_s16(acc, wv, xv)
 }
 
 /// int8 dense layer (see `kernels::quantize`).
@@ -60,34 +110,59 @@ pub unsafe fn dense_i8_neon(
     let (rows, cols, stride) = (w.rows, w.cols, w.stride);
     let wp = w.data.as_ptr();
     let xp = xq.as_ptr();
+    let yp = y.as_mut_ptr();
     let body = cols / 8 * 8;
     let mut j = 0;
-    while j < rows {
-        let n = if j + 4 <= rows { 4 } else { 1 };
-        let mut a = [vdupq_n_s32(0); 4];
+    while j + 4 <= rows {
+        let r = [
+            wp.add(j * stride),
+            wp.add((j + 1) * stride),
+            wp.add((j + 2) * stride),
+            wp.add((j + 3) * stride),
+        ];
+        let z = vdupq_n_s32(0);
+        let (mut a0, mut a1, mut a2, mut a3) = (z, z, z, z);
         let mut i = 0;
         while i < body {
             let xv = vld1q_s16(xp.add(i));
-            for k in 0..n {
-                let wv = vmovl_s8(vld1_s8(wp.add((j + k) * stride + i)));
-                a[k] = vmlal_s16(a[k], vget_low_s16(wv), vget_low_s16(xv));
-                a[k] = vmlal_high_s16(a[k], wv, xv);
-            }
+            a0 = mla8(a0, r[0].add(i), xv);
+            a1 = mla8(a1, r[1].add(i), xv);
+            a2 = mla8(a2, r[2].add(i), xv);
+            a3 = mla8(a3, r[3].add(i), xv);
             i += 8;
         }
-        for k in 0..n {
-            let r = wp.add((j + k) * stride);
-            let mut s = vaddvq_s32(a[k]);
-            for t in body..cols {
-                s += *r.add(t) as i32 * *xp.add(t) as i32;
-            }
-            *y.get_unchecked_mut(j + k) = requantize(
-                s,
+        let sums = [
+            vaddvq_s32(a0),
+            vaddvq_s32(a1),
+            vaddvq_s32(a2),
+            vaddvq_s32(a3),
+        ];
+        for (k, s) in sums.into_iter().enumerate() {
+            let acc = s + dot_tail_i8(r[k], xp, body, cols);
+            *yp.add(j + k) = requantize(
+                acc,
                 *scales.get_unchecked(j + k),
                 x_scale,
                 *bias.get_unchecked(j + k),
             );
         }
-        j += n;
+        j += 4;
+    }
+    while j < rows {
+        let r = wp.add(j * stride);
+        let mut a = vdupq_n_s32(0);
+        let mut i = 0;
+        while i < body {
+            a = mla8(a, r.add(i), vld1q_s16(xp.add(i)));
+            i += 8;
+        }
+        let acc = vaddvq_s32(a) + dot_tail_i8(r, xp, body, cols);
+        *yp.add(j) = requantize(
+            acc,
+            *scales.get_unchecked(j),
+            x_scale,
+            *bias.get_unchecked(j),
+        );
+        j += 1;
     }
 }
