@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import struct
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -98,7 +98,6 @@ class ModelConfig:
     networks: dict[str, list[tuple[int, str]]]
     trained: bool = False
     unknown_policy: str = "fill"
-    extra: dict = field(default_factory=dict)
 
     @property
     def obs_dim(self) -> int:
@@ -298,9 +297,21 @@ def write_dfw(cfg: ModelConfig, tensors: dict[str, Tensor]) -> bytes:
         struct.pack_into("<BB", buf, e + 48, DTYPES[t.dtype], len(shape))
         struct.pack_into("<II", buf, e + 52, shape[0], dim1)
         struct.pack_into("<QQQ", buf, e + 64, start, len(raw), scale_offset)
-    struct.pack_into("<8sHHIQIIIIQI", buf, 0, MAGIC, *VERSION, HEADER_LEN, len(buf), HEADER_LEN,
-                     CONFIG_LEN, table_offset, len(names), data_offset,
-                     FLAG_TRAINED if cfg.trained else 0)
+    struct.pack_into(
+        "<8sHHIQIIIIQI",
+        buf,
+        0,
+        MAGIC,
+        *VERSION,
+        HEADER_LEN,
+        len(buf),
+        HEADER_LEN,
+        CONFIG_LEN,
+        table_offset,
+        len(names),
+        data_offset,
+        FLAG_TRAINED if cfg.trained else 0,
+    )
     crc = zlib.crc32(bytes(buf[HEADER_LEN:]), zlib.crc32(bytes(buf[:60])))
     struct.pack_into("<I", buf, 60, crc)
     return bytes(buf)
@@ -308,8 +319,8 @@ def write_dfw(cfg: ModelConfig, tensors: dict[str, Tensor]) -> bytes:
 
 def _parse_config(b: bytes) -> ModelConfig:
     model_id = b[:32].split(b"\0", 1)[0].decode("ascii", "replace")
-    latent, context, obs_dim, history, k_steps, tau_enc, actor_in, tau_dim, action_dim, tau_mp = (
-        struct.unpack_from("<HHHHHBBHHf", b, 32)
+    latent, context, obs_dim, history, k_steps, tau_enc, actor_in, tau_dim, action_dim, tau_mp = struct.unpack_from(
+        "<HHHHHBBHHf", b, 32
     )
     rows, cols, res, cx, cy = struct.unpack_from("<HHfff", b, 52)
     fill, lo, hi, hscale = struct.unpack_from("<ffff", b, 72)
@@ -338,11 +349,24 @@ def _parse_config(b: bytes) -> ModelConfig:
     if tau_enc not in tau_names or actor_in not in actor_names or action_dim != 3 or b[68] != 0:
         raise DfwError("configuration: bad tau encoding, actor input, action dim or unknown policy")
     cfg = ModelConfig(
-        model_id=model_id, latent_dim=latent, context_dim=context, history_len=history,
-        cfm_steps=k_steps, tau_encoding=tau_names[tau_enc], tau_dim=tau_dim,
-        tau_max_period=tau_mp, actor_input=actor_names[actor_in], action_scale=action_scale,
-        map_rows=rows, map_cols=cols, map_resolution=res, map_center=(cx, cy),
-        unknown_fill=fill, height_clip=(lo, hi), height_scale=hscale, obs_terms=terms,
+        model_id=model_id,
+        latent_dim=latent,
+        context_dim=context,
+        history_len=history,
+        cfm_steps=k_steps,
+        tau_encoding=tau_names[tau_enc],
+        tau_dim=tau_dim,
+        tau_max_period=tau_mp,
+        actor_input=actor_names[actor_in],
+        action_scale=action_scale,
+        map_rows=rows,
+        map_cols=cols,
+        map_resolution=res,
+        map_center=(cx, cy),
+        unknown_fill=fill,
+        height_clip=(lo, hi),
+        height_scale=hscale,
+        obs_terms=terms,
         networks=networks,
     )
     if cfg.obs_dim != obs_dim:

@@ -29,4 +29,14 @@ if rustup toolchain list | grep -q '^nightly'; then
 else
   echo "setup: WARNING: no nightly toolchain; the fuzz smoke run will be skipped"
 fi
+# Python: a virtual environment outside the clone (reused across runs; torch
+# from PyPI is large), with model_export installed in editable mode.
+VENV="${DREAMFLOW_VENV:-$HOME/.cache/dreamflow/venv}"
+if [ ! -x "$VENV/bin/python" ]; then
+  echo "setup: creating Python virtual environment $VENV"
+  python3 -m venv "$VENV"
+  "$VENV/bin/pip" install -q --upgrade pip
+fi
+echo "setup: pip install -e model_export[torch,onnx,dev] into $VENV"
+"$VENV/bin/pip" install -q -e "model_export[torch,onnx,dev]"
 echo "setup: ok"

@@ -7,7 +7,10 @@
 #   4. the core's tests on aarch64 under qemu-user (NEON kernels)
 #   5. the core built for thumbv7em-none-eabihf (no_std, no allocator), and a
 #      no_std static library linking it
-#   6. a 30-second fuzz run of the weight-file parser (nightly + cargo-fuzz)
+#   6. model_export: ruff, and pytest (format round trips both ways, every
+#      bad-input case, PyTorch -> convert -> Rust parity per dtype, ONNX
+#      Runtime as a second oracle, the quantization report)
+#   7. a 30-second fuzz run of the weight-file parser (nightly + cargo-fuzz)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 step() { printf '\n==> %s\n' "$*"; }
@@ -34,13 +37,20 @@ step "core build (thumbv7em-none-eabihf: no_std, no allocator)"
 cargo build -p dreamflow-core --target thumbv7em-none-eabihf --release --locked
 (cd firmware_tests/embedded_probe && cargo build --target thumbv7em-none-eabihf --release --locked)
 
+VENV="${DREAMFLOW_VENV:-$HOME/.cache/dreamflow/venv}"
+step "model_export: ruff"
+(cd model_export && "$VENV/bin/ruff" check . && "$VENV/bin/ruff" format --check .)
+
+step "model_export: pytest (parity with PyTorch and ONNX Runtime; figures printed)"
+(cd model_export && "$VENV/bin/python" -m pytest -q -s -p no:cacheprovider)
+
 step "fuzz smoke run (weight-file parser, 30 s)"
 if rustup toolchain list | grep -q '^nightly' && command -v cargo-fuzz >/dev/null; then
   corpus=runtime/core/fuzz/corpus/weight_file
   mkdir -p "$corpus"
   cargo run -q --release -p dreamflow-cli -- fixture --size small --out "$corpus/small-f32.dfw" >/dev/null
   cargo run -q --release -p dreamflow-cli -- fixture --size small --dtype int8 --out "$corpus/small-int8.dfw" >/dev/null
-  (cd runtime/core/fuzz && cargo +nightly fuzz run weight_file -- -max_total_time=30 -max_len=16384)
+  (cd runtime/core/fuzz && cargo +nightly fuzz run weight_file -- -max_total_time=30 -max_len=16384 2>&1 | tail -n 15)
 else
   echo "SKIP: fuzz smoke run needs the nightly toolchain and cargo-fuzz"
 fi

@@ -6,7 +6,10 @@
 //! - `dreamflow run F.dfw [--ticks N] [--kernels PATH]` loads a file and
 //!   runs the tick on seeded synthetic inputs, printing actions and timing;
 //! - `dreamflow demo` does `run` on the paper-size test fixture in f32, f16
-//!   and int8, built in memory (the default job until trained weights ship).
+//!   and int8, built in memory (the default job until trained weights ship);
+//! - `dreamflow stages F.dfw IN.safetensors --out OUT.safetensors` runs every
+//!   stage on golden inputs (model_export's golden format) and writes the
+//!   runtime's outputs, for parity tests against PyTorch and ONNX Runtime.
 
 use clap::{Parser, Subcommand, ValueEnum};
 use dreamflow_core::{Dtype, KernelPath, NetworkId, Policy, WeightFile};
@@ -15,6 +18,8 @@ use dreamflow_testkit::AlignedBuf;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
+
+mod stages;
 
 #[derive(Parser)]
 #[command(name = "dreamflow", version, about = "DreamFlow Runtime command line")]
@@ -73,6 +78,19 @@ enum Command {
         /// Ticks per dtype.
         #[arg(long, default_value_t = 2000)]
         ticks: usize,
+    },
+    /// Run each stage on golden inputs and write the runtime's outputs.
+    Stages {
+        /// The `.dfw` file.
+        file: PathBuf,
+        /// Golden vectors (safetensors: map_raw, obs_raw, map, history, z_e, c, z_hat).
+        inputs: PathBuf,
+        /// Output safetensors (map, history, z_e, c, z_hat, action).
+        #[arg(long)]
+        out: PathBuf,
+        /// Kernel path; default: the fastest this CPU supports.
+        #[arg(long)]
+        kernels: Option<String>,
     },
     /// Load a weight file and run ticks on seeded synthetic inputs.
     Run {
@@ -141,6 +159,12 @@ fn run(cmd: Command) -> Result<(), String> {
             }
             Ok(())
         }
+        Command::Stages {
+            file,
+            inputs,
+            out,
+            kernels,
+        } => stages::run(&file, &inputs, &out, kernels),
         Command::Run {
             file,
             ticks,

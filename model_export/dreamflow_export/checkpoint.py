@@ -1,0 +1,132 @@
+"""Reading checkpoints and mapping their keys to weight-file tensor names.
+
+A checkpoint is a PyTorch state dict (`.pt`/`.pth`, plain or rsl_rl-style
+with a `model_state_dict` entry; read with `torch.load(weights_only=True)`)
+or a `.safetensors` file. A key map (TOML) says where each network's Linear
+layers are: a list of prefixes per network; under each prefix the layers are
+`{prefix}.{index}.weight/bias` taken in numeric index order (the shape of
+`nn.Sequential`), or `{prefix}.weight/bias` for a single layer. Keys matched
+by an `ignore` glob are dropped; any other key left over is an error.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import tomllib
+
+from .dfw import NETWORKS, DfwError
+
+
+class CheckpointError(DfwError):
+    """A checkpoint that does not match the configuration or the key map."""
+
+
+@dataclass
+class KeyMap:
+    """Where each network's layers live in a checkpoint."""
+
+    networks: dict[str, list[str]]
+    ignore: list[str] = field(default_factory=list)
+
+
+#: The key map of `models.DreamFlowModel` state dicts.
+DEFAULT_KEY_MAP = KeyMap(
+    networks={
+        "local_encoder": ["local_encoder.trunk.net", "local_encoder.mu.net"],
+        "context_encoder": ["context_encoder.net"],
+        "cfm": ["cfm.net"],
+        "actor": ["actor.net"],
+    },
+    ignore=["local_encoder.logvar.*", "action_scale"],
+)
+
+
+def load_key_map(path: str | Path) -> KeyMap:
+    with open(path, "rb") as f:
+        d = tomllib.load(f)
+    nets = d.get("networks")
+    if not isinstance(nets, dict):
+        raise CheckpointError(f"{path}: missing [networks] table")
+    out = {}
+    for net in NETWORKS:
+        v = nets.get(net)
+        if isinstance(v, str):
+            v = [v]
+        if not (isinstance(v, list) and v and all(isinstance(p, str) for p in v)):
+            raise CheckpointError(f"{path}: networks.{net}: expected a prefix or a list of prefixes")
+        out[net] = v
+    for k in nets:
+        if k not in NETWORKS:
+            raise CheckpointError(f"{path}: networks.{k}: unknown network")
+    ignore = d.get("ignore", [])
+    if not (isinstance(ignore, list) and all(isinstance(p, str) for p in ignore)):
+        raise CheckpointError(f"{path}: ignore: expected a list of glob patterns")
+    return KeyMap(out, ignore)
+
+
+def load_state_dict(path: str | Path) -> dict[str, np.ndarray]:
+    """Reads a checkpoint into float32 numpy arrays (float tensors only)."""
+    path = Path(path)
+    if path.suffix == ".safetensors":
+        from safetensors.numpy import load_file
+
+        raw = load_file(str(path))
+        out = {}
+        for k, v in raw.items():
+            if v.dtype.kind != "f":
+                raise CheckpointError(f"{k}: dtype {v.dtype} is not a float type")
+            out[k] = v.astype(np.float32)
+        return out
+    try:
+        import torch
+    except ImportError:
+        raise CheckpointError(f"{path}: reading .pt checkpoints needs torch (pip install .[torch])") from None
+    obj = torch.load(str(path), map_location="cpu", weights_only=True)
+    if isinstance(obj, dict) and "model_state_dict" in obj:
+        obj = obj["model_state_dict"]
+    if not isinstance(obj, dict):
+        raise CheckpointError(f"{path}: not a state dict")
+    out = {}
+    for k, v in obj.items():
+        if not hasattr(v, "dtype"):
+            raise CheckpointError(f"{k}: not a tensor")
+        if not v.dtype.is_floating_point:
+            raise CheckpointError(f"{k}: dtype {v.dtype} is not a float type")
+        out[k] = v.detach().to(torch.float32).cpu().numpy()
+    return out
+
+
+def map_keys(state: dict[str, np.ndarray], key_map: KeyMap) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """Renames checkpoint tensors to `{net}.{i}.weight/bias`; also returns
+    the checkpoint key of each renamed tensor (for messages)."""
+    used: set[str] = set()
+    out: dict[str, np.ndarray] = {}
+    origin: dict[str, str] = {}
+    for net in NETWORKS:
+        i = 0
+        for prefix in key_map.networks[net]:
+            if f"{prefix}.weight" in state:
+                layers = [(f"{prefix}.weight", f"{prefix}.bias")]
+            else:
+                pat = re.compile(re.escape(prefix) + r"\.(\d+)\.weight$")
+                idx = sorted(int(m.group(1)) for k in state if (m := pat.match(k)))
+                layers = [(f"{prefix}.{n}.weight", f"{prefix}.{n}.bias") for n in idx]
+            if not layers:
+                raise CheckpointError(f"key map: no layers found under prefix `{prefix}` for {net}")
+            for wkey, bkey in layers:
+                if bkey not in state:
+                    raise CheckpointError(f"missing tensor `{bkey}` (bias of `{wkey}`)")
+                out[f"{net}.{i}.weight"] = state[wkey]
+                out[f"{net}.{i}.bias"] = state[bkey]
+                origin[f"{net}.{i}.weight"], origin[f"{net}.{i}.bias"] = wkey, bkey
+                used.update((wkey, bkey))
+                i += 1
+    for k in state:
+        if k not in used and not any(fnmatch.fnmatchcase(k, g) for g in key_map.ignore):
+            raise CheckpointError(f"unexpected tensor `{k}` (not mapped by the key map and not ignored)")
+    return out, origin

@@ -1,0 +1,141 @@
+"""`dreamflow-export`: convert, inspect and golden.
+
+    dreamflow-export convert CHECKPOINT --config C.toml --out M.dfw [--dtype f32|f16|int8]
+        [--layer-dtype cfm.0=f32 ...] [--key-map K.toml] [--calibration CAL.npz]
+        [--report R.json]
+    dreamflow-export inspect M.dfw
+    dreamflow-export golden CHECKPOINT --config C.toml --out G.safetensors [--cases N] [--seed S]
+
+Exit status: 0 on success, 1 on a refused input (the message names the key;
+no output file is written), 2 on bad usage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from . import checkpoint, config, convert
+from .dfw import DfwError, dequantize, read_dfw
+
+
+def _overrides(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise DfwError(f"--layer-dtype {item}: expected NET[.LAYER]=DTYPE")
+        k, v = item.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def _load(args) -> tuple:
+    cfg = config.load(args.config)
+    key_map = checkpoint.load_key_map(args.key_map) if args.key_map else checkpoint.DEFAULT_KEY_MAP
+    state = checkpoint.load_state_dict(args.checkpoint)
+    weights, origin = checkpoint.map_keys(state, key_map)
+    return cfg, weights, origin
+
+
+def cmd_convert(args) -> int:
+    cfg, weights, origin = _load(args)
+    calib = (
+        convert.load_calibration(cfg, args.calibration)
+        if args.calibration
+        else convert.generated_calibration(cfg, n=args.calibration_samples)
+    )
+    result = convert.convert(cfg, weights, args.dtype, _overrides(args.layer_dtype), calib, origin)
+    print(convert.format_report(result.report))
+    convert.write_atomic(args.out, result.data)
+    if args.report:
+        convert.write_atomic(args.report, json.dumps(result.report, indent=2).encode())
+    print(f"wrote {args.out} ({len(result.data)} bytes)")
+    return 0
+
+
+def cmd_inspect(args) -> int:
+    cfg, tensors, header = read_dfw(Path(args.file).read_bytes())
+    print(
+        f"format        {header['version'][0]}.{header['version'][1]}  ({header['file_len']} bytes, "
+        f"crc32 {header['crc32']:#010x})"
+    )
+    print(f"model         {cfg.model_id}  ({'trained' if cfg.trained else 'TEST FIXTURE / untrained'})")
+    print(
+        f"latent {cfg.latent_dim}  context {cfg.context_dim}  K {cfg.cfm_steps}  tau {cfg.tau_encoding} "
+        f"(dim {cfg.tau_dim})  actor input {cfg.actor_input}  action scale {list(cfg.action_scale)}"
+    )
+    print(
+        f"map           {cfg.map_rows} x {cfg.map_cols} at {cfg.map_resolution} m, centre "
+        f"{list(cfg.map_center)}, unknown fill {cfg.unknown_fill}, clip {list(cfg.height_clip)}, "
+        f"scale {cfg.height_scale}"
+    )
+    print(
+        f"observation   {cfg.obs_dim} x history {cfg.history_len}: "
+        + ", ".join(f"{t.term}(scale {t.scale:g}, clip {t.clip:g})" for t in cfg.obs_terms)
+    )
+    for name, t in tensors.items():
+        vals = dequantize(t)
+        print(f"  {name:<28} {t.dtype:<5} {str(tuple(t.data.shape)):<12} |max| {np.abs(vals).max():.4g}")
+        if not np.all(np.isfinite(vals)):
+            raise DfwError(f"{name}: non-finite values")
+    print("integrity     ok (checksum, configuration, tensor table, shapes, finite values)")
+    return 0
+
+
+def cmd_golden(args) -> int:
+    from . import golden
+
+    cfg, weights, origin = _load(args)
+    convert.check_weights(cfg, weights, origin)
+    model = golden.model_from_weights(cfg, weights)
+    vectors = golden.golden(model, n=args.cases, seed=args.seed)
+    from safetensors.numpy import save
+
+    convert.write_atomic(args.out, save(vectors))
+    print(f"wrote {args.out}: {args.cases} cases, " + ", ".join(f"{k}{list(v.shape)}" for k, v in vectors.items()))
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="dreamflow-export", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("convert", help="checkpoint + configuration -> .dfw, with a quantization report")
+    c.add_argument("checkpoint")
+    c.add_argument("--config", required=True)
+    c.add_argument("--out", required=True)
+    c.add_argument("--dtype", default="f32", choices=["f32", "f16", "int8"])
+    c.add_argument("--layer-dtype", action="append", default=[], metavar="NET[.LAYER]=DTYPE")
+    c.add_argument("--key-map")
+    c.add_argument("--calibration", help=".npz with raw `map` and `history` arrays")
+    c.add_argument("--calibration-samples", type=int, default=256)
+    c.add_argument("--report", help="also write the report as JSON")
+    c.set_defaults(func=cmd_convert)
+    i = sub.add_parser("inspect", help="summary and integrity check of a .dfw file")
+    i.add_argument("file")
+    i.set_defaults(func=cmd_inspect)
+    g = sub.add_parser("golden", help="stage input/output vectors from the PyTorch reference")
+    g.add_argument("checkpoint")
+    g.add_argument("--config", required=True)
+    g.add_argument("--out", required=True)
+    g.add_argument("--key-map")
+    g.add_argument("--cases", type=int, default=16)
+    g.add_argument("--seed", type=int, default=0)
+    g.set_defaults(func=cmd_golden)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (DfwError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
