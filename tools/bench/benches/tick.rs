@@ -7,7 +7,8 @@
 //! (`DREAMFLOW_BENCH_TICKS=N` changes the samples per configuration).
 
 use dreamflow_bench::{cpu_model, pin_to_cpu, us, write_section, Stats};
-use dreamflow_core::{Dtype, KernelPath, Policy, WeightFile};
+use dreamflow_core::kernels::Weights;
+use dreamflow_core::{Dtype, KernelPath, NetworkId, Policy, WeightFile};
 use dreamflow_testkit::fixture::{paper_spec, FloatModel, InputGen};
 use dreamflow_testkit::AlignedBuf;
 use std::hint::black_box;
@@ -36,6 +37,7 @@ fn main() {
         KernelPath::Portable,
         KernelPath::Avx2,
         KernelPath::Avx512,
+        KernelPath::Avx512Vnni,
         KernelPath::Neon,
     ]
     .into_iter()
@@ -96,6 +98,11 @@ fn main() {
     let ref_stats = Stats::of(&mut ref_samples);
 
     let macs = cfg.macs_per_tick();
+    let bytes: Vec<u64> = configs
+        .iter()
+        .map(|c| weight_bytes_per_tick(&c.policy))
+        .collect();
+    let stage_table = stage_breakdown(&files, &dtypes, &inputs, per_round * ROUNDS / 4);
     let stats: Vec<(Dtype, KernelPath, Stats)> = configs
         .iter_mut()
         .map(|c| (c.dtype, c.path, Stats::of(&mut c.samples)))
@@ -112,14 +119,14 @@ fn main() {
          weights, {} ticks per configuration in {ROUNDS} interleaved rounds, {pin}.\n\n\
          CPU: {}.\n\n\
          Command: `cargo bench -p dreamflow-bench --bench tick`\n\n\
-         | weights | kernels | median (us) | p99 (us) | max (us) | mean (us) | GMAC/s | median vs f32 portable |\n\
-         |---|---|---:|---:|---:|---:|---:|---:|\n",
+         | weights | kernels | median (us) | p99 (us) | max (us) | mean (us) | GMAC/s | weight bytes read | GB/s | median vs f32 portable |\n\
+         |---|---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
         per_round * ROUNDS,
         cpu_model()
     ));
-    for (dtype, path, s) in &stats {
+    for ((dtype, path, s), b) in stats.iter().zip(&bytes) {
         table.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {:.1} | {:.2}x |\n",
+            "| {} | {} | {} | {} | {} | {} | {:.1} | {:.2} MB | {:.1} | {:.2}x |\n",
             dtype.name(),
             path.name(),
             us(s.median),
@@ -127,11 +134,13 @@ fn main() {
             us(s.max),
             us(s.mean),
             macs as f64 / s.median.as_secs_f64() / 1e9,
+            *b as f64 / 1e6,
+            *b as f64 / s.median.as_secs_f64() / 1e9,
             base.as_secs_f64() / s.median.as_secs_f64(),
         ));
     }
     table.push_str(&format!(
-        "| f32 | reference (scalar loops, {} ticks) | {} | {} | {} | {} | {:.1} | {:.2}x |\n",
+        "| f32 | reference (scalar loops, {} ticks) | {} | {} | {} | {} | {:.1} | | | {:.2}x |\n",
         ref_stats.n,
         us(ref_stats.median),
         us(ref_stats.p99),
@@ -140,10 +149,87 @@ fn main() {
         macs as f64 / ref_stats.median.as_secs_f64() / 1e9,
         base.as_secs_f64() / ref_stats.median.as_secs_f64(),
     ));
+    table.push_str(&stage_table);
     println!("{table}");
     let doc = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/benchmarks.md");
     match write_section(&doc, "tick", &table) {
         Ok(()) => println!("written to {}", doc.display()),
         Err(e) => println!("could not write {}: {e}", doc.display()),
     }
+}
+
+/// Bytes of weights one tick reads (the CFM's K times).
+fn weight_bytes_per_tick(p: &Policy<'_>) -> u64 {
+    let mut total = 0u64;
+    for id in NetworkId::ALL {
+        let net: u64 = p
+            .network(id)
+            .layers
+            .iter()
+            .map(|l| {
+                let (r, c) = l.weights.shape();
+                let size = match l.weights {
+                    Weights::F32(_) => 4,
+                    Weights::F16(_) => 2,
+                    Weights::I8 { .. } => 1,
+                };
+                (r * c * size) as u64
+            })
+            .sum();
+        total += if id == NetworkId::Cfm {
+            net * p.config().cfm_steps as u64
+        } else {
+            net
+        };
+    }
+    total
+}
+
+/// Median time of each stage on the detected path, per dtype.
+fn stage_breakdown(
+    files: &[WeightFile<'_>],
+    dtypes: &[Dtype],
+    inputs: &[(Vec<f32>, Vec<f32>)],
+    n: usize,
+) -> String {
+    let mut out = format!(
+        "\nStages on the detected path ({}), median of {n} calls each (us):\n\n\
+         | weights | condition map | encode | context | predict (K steps) | act |\n|---|---:|---:|---:|---:|---:|\n",
+        KernelPath::detect().name()
+    );
+    for (file, dtype) in files.iter().zip(dtypes) {
+        let mut p = Box::new(Policy::new(file).unwrap());
+        let cfg = p.config().clone();
+        let (cells, ld, cd) = (cfg.map.cells(), cfg.latent_dim, cfg.context_dim);
+        p.reset_history(&inputs[0].1).unwrap();
+        let mut cond = vec![0f32; cells];
+        let hist = p.history().to_vec();
+        let (mut z_e, mut c, mut z_hat, mut a) =
+            (vec![0f32; ld], vec![0f32; cd], vec![0f32; ld], [0f32; 3]);
+        let mut t: Vec<Vec<Duration>> = (0..5).map(|_| Vec::with_capacity(n)).collect();
+        for k in 0..n {
+            let (map, _) = &inputs[k % inputs.len()];
+            let t0 = Instant::now();
+            p.condition_map(map, &mut cond).unwrap();
+            let t1 = Instant::now();
+            p.encode(&cond, &mut z_e).unwrap();
+            let t2 = Instant::now();
+            p.context(&hist, &mut c).unwrap();
+            let t3 = Instant::now();
+            p.predict(&c, &z_e, &mut z_hat).unwrap();
+            let t4 = Instant::now();
+            p.act(&c, &z_e, &z_hat, &mut a).unwrap();
+            let t5 = Instant::now();
+            black_box(a);
+            for (i, d) in [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4]
+                .into_iter()
+                .enumerate()
+            {
+                t[i].push(d);
+            }
+        }
+        let med: Vec<String> = t.iter_mut().map(|v| us(Stats::of(v).median)).collect();
+        out.push_str(&format!("| {} | {} |\n", dtype.name(), med.join(" | ")));
+    }
+    out
 }

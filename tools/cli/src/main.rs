@@ -307,5 +307,9 @@ fn print_summary(wf: &WeightFile<'_>, p: &Policy<'_>) {
             .collect();
         println!("  {:<16} {}", id.name(), layers.join(", "));
     }
+    println!(
+        "working memory {} bytes (the Policy: all buffers, fixed at compile time)",
+        std::mem::size_of::<Policy<'_>>()
+    );
     println!("integrity     ok (checksum, shapes, dtypes, finite values)");
 }
