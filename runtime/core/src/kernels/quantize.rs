@@ -29,15 +29,20 @@ pub const MIN_RANGE: f32 = 1e-30;
 /// which the final output check catches.
 #[inline(always)]
 pub fn quantize(x: &[f32], out: &mut [i16]) -> f32 {
-    let mut max_abs = 0f32;
+    // max |x| as an integer max over the magnitude bits: for non-negative
+    // floats the bit patterns sort like the values, and an integer max
+    // vectorizes without NaN rules (a NaN input gives a NaN scale).
+    let mut max_bits = 0u32;
     for &v in x {
-        max_abs = max_abs.max(v.abs());
+        max_bits = max_bits.max(v.to_bits() & 0x7FFF_FFFF);
     }
-    let scale = max_abs.max(MIN_RANGE) / Q_MAX;
+    let scale = f32::from_bits(max_bits).max(MIN_RANGE) / Q_MAX;
     let inv = 1.0 / scale;
     for (o, &v) in out.iter_mut().zip(x) {
-        let r = ((v * inv).max(-Q_MAX).min(Q_MAX) + ROUND_MAGIC) - ROUND_MAGIC;
-        *o = r as i16;
+        // Round to nearest even by the magic-number add; the low mantissa
+        // bits then hold the integer (|r| <= 16383), no float-to-int cast.
+        let shifted = (v * inv).max(-Q_MAX).min(Q_MAX) + ROUND_MAGIC;
+        *o = (shifted.to_bits() as i32).wrapping_sub(0x4B40_0000) as i16;
     }
     scale
 }

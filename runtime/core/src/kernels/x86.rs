@@ -102,10 +102,12 @@ macro_rules! dense_float {
 }
 
 /// Generates an int8 dense kernel: `$w` i8 weights widened to i16 and
-/// multiplied pairwise with the i16 inputs into i32 lanes (`pmaddwd`).
+/// multiplied pairwise with the i16 inputs into i32 lanes (`pmaddwd`, or
+/// `vpdpwssd` which also accumulates). Two accumulators per row over pairs
+/// of vectors hide the multiply-accumulate latency behind eight chains.
 macro_rules! dense_int8 {
     ($name:ident, $feat:literal, $w:literal, $vec:ty, $ldw:ident, $ldx:ident,
-     $zero:ident, $madd:ident, $hsum:ident, $reduce4:ident) => {
+     $zero:ident, $madd:ident, $add:ident, $hsum:ident, $reduce4:ident) => {
         /// int8 dense layer (see `kernels::quantize` for the arithmetic).
         ///
         /// # Safety
@@ -125,6 +127,7 @@ macro_rules! dense_int8 {
             let xp = xq.as_ptr();
             let yp = y.as_mut_ptr();
             let body = cols / $w * $w;
+            let pairs = cols / (2 * $w) * (2 * $w);
             let tail = |r: *const i8| {
                 let mut s = 0i32;
                 for t in body..cols {
@@ -140,17 +143,29 @@ macro_rules! dense_int8 {
                     wp.add((j + 2) * stride),
                     wp.add((j + 3) * stride),
                 ];
-                let (mut a0, mut a1, mut a2, mut a3) = ($zero(), $zero(), $zero(), $zero());
+                let mut a = [$zero(); 8];
                 let mut i = 0;
-                while i < body {
-                    let xv = $ldx(xp.add(i));
-                    a0 = $madd(a0, $ldw(r[0].add(i)), xv);
-                    a1 = $madd(a1, $ldw(r[1].add(i)), xv);
-                    a2 = $madd(a2, $ldw(r[2].add(i)), xv);
-                    a3 = $madd(a3, $ldw(r[3].add(i)), xv);
-                    i += $w;
+                while i < pairs {
+                    let x0 = $ldx(xp.add(i));
+                    let x1 = $ldx(xp.add(i + $w));
+                    for k in 0..4 {
+                        a[2 * k] = $madd(a[2 * k], $ldw(r[k].add(i)), x0);
+                        a[2 * k + 1] = $madd(a[2 * k + 1], $ldw(r[k].add(i + $w)), x1);
+                    }
+                    i += 2 * $w;
                 }
-                let s = $reduce4(a0, a1, a2, a3);
+                if i < body {
+                    let x0 = $ldx(xp.add(i));
+                    for k in 0..4 {
+                        a[2 * k] = $madd(a[2 * k], $ldw(r[k].add(i)), x0);
+                    }
+                }
+                let s = $reduce4(
+                    $add(a[0], a[1]),
+                    $add(a[2], a[3]),
+                    $add(a[4], a[5]),
+                    $add(a[6], a[7]),
+                );
                 for k in 0..4 {
                     let acc = s[k] + tail(r[k]);
                     *yp.add(j + k) = requantize(
@@ -238,6 +253,11 @@ unsafe fn ld_i16x16(p: *const i16) -> __m256i {
 unsafe fn madd_256(acc: __m256i, w: __m256i, x: __m256i) -> __m256i {
     _mm256_add_epi32(acc, _mm256_madd_epi16(w, x))
 }
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn add_epi32_256(a: __m256i, b: __m256i) -> __m256i {
+    _mm256_add_epi32(a, b)
+}
 /// Four row sums at once: `[sum(a), sum(b), sum(c), sum(d)]`.
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
@@ -306,6 +326,7 @@ dense_int8!(
     ld_i16x16,
     zero_si256,
     madd_256,
+    add_epi32_256,
     hsum_epi32_256,
     reduce4_epi32_256
 );
@@ -361,6 +382,11 @@ unsafe fn ld_i16x32(p: *const i16) -> __m512i {
 #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 unsafe fn madd_512(acc: __m512i, w: __m512i, x: __m512i) -> __m512i {
     _mm512_add_epi32(acc, _mm512_madd_epi16(w, x))
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+unsafe fn add_epi32_512(a: __m512i, b: __m512i) -> __m512i {
+    _mm512_add_epi32(a, b)
 }
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
@@ -433,6 +459,7 @@ dense_int8!(
     ld_i16x32,
     zero_si512,
     madd_512,
+    add_epi32_512,
     hsum_epi32_512,
     reduce4_epi32_512
 );
@@ -454,6 +481,7 @@ dense_int8!(
     ld_i16x32,
     zero_si512,
     dpwssd_512,
+    add_epi32_512,
     hsum_epi32_512,
     reduce4_epi32_512
 );
