@@ -395,26 +395,46 @@ def read_dfw(data: bytes) -> tuple[ModelConfig, dict[str, Tensor], dict]:
         raise DfwError(f"checksum mismatch: stored {stored:#010x}, computed {crc:#010x}")
     if hlen != HEADER_LEN or coff != HEADER_LEN or clen != CONFIG_LEN:
         raise DfwError("bad header lengths")
+    if flags & ~FLAG_TRAINED:
+        raise DfwError(f"flags: unknown bits {flags:#x}")
+    if toff < coff + clen or toff % 8 or doff % ALIGN or doff < toff + count * ENTRY_LEN or count > MAX_TENSORS:
+        raise DfwError("bad table_offset, data_offset or tensor_count")
     cfg = _parse_config(data[coff : coff + clen])
     cfg.trained = bool(flags & FLAG_TRAINED)
     tensors = {}
+    dtype_names = {v: k for k, v in DTYPES.items()}
     for k in range(count):
         e = toff + k * ENTRY_LEN
-        name = data[e : e + 48].split(b"\0", 1)[0].decode("ascii")
+        name = data[e : e + 48].split(b"\0", 1)[0].decode("ascii", "replace")
         dt, rank = data[e + 48], data[e + 49]
         d0, d1 = struct.unpack_from("<II", data, e + 52)
         off, length, soff = struct.unpack_from("<QQQ", data, e + 64)
-        dtype = {v: k for k, v in DTYPES.items()}.get(dt)
+        dtype = dtype_names.get(dt)
         if dtype is None:
             raise DfwError(f"{name}: bad dtype code {dt}")
+        if name in tensors:
+            raise DfwError(f"{name}: duplicate tensor")
+        if rank not in (1, 2) or (rank == 1 and d1 != 1):
+            raise DfwError(f"{name}: bad rank {rank} with dims ({d0}, {d1})")
         shape = (d0, d1) if rank == 2 else (d0,)
+        size = {"f32": 4, "f16": 2, "int8": 1}[dtype]
+        if length != d0 * d1 * size or off % ALIGN or off < doff or off + length > file_len:
+            raise DfwError(f"{name}: data at {off} length {length} out of bounds, misaligned or of the wrong size")
         np_dtype = {"f32": "<f4", "f16": "<f2", "int8": np.int8}[dtype]
-        arr = np.frombuffer(data, dtype=np_dtype, count=int(np.prod(shape)), offset=off).reshape(shape)
-        if arr.nbytes != length:
-            raise DfwError(f"{name}: data length {length} does not match shape {shape}")
+        arr = np.frombuffer(data, dtype=np_dtype, count=d0 * d1, offset=off).reshape(shape)
         scales = None
         if dtype == "int8":
+            if soff % ALIGN or soff < doff or soff + 4 * d0 > file_len:
+                raise DfwError(f"{name}: scales at {soff} out of bounds or misaligned")
             scales = np.frombuffer(data, dtype="<f4", count=d0, offset=soff)
+            if not np.all(np.isfinite(scales) & (scales > 0)):
+                raise DfwError(f"{name}: int8 scales must be finite and > 0")
+            if np.any(arr == -128):
+                raise DfwError(f"{name}: int8 value -128 is outside [-127, 127]")
+        elif soff != 0:
+            raise DfwError(f"{name}: scale_offset must be 0 for {dtype}")
+        elif not np.all(np.isfinite(arr)):
+            raise DfwError(f"{name}: non-finite values")
         tensors[name] = Tensor(dtype, arr, scales)
     expected = cfg.tensor_names()
     if sorted(expected) != sorted(tensors):
@@ -422,11 +442,13 @@ def read_dfw(data: bytes) -> tuple[ModelConfig, dict[str, Tensor], dict]:
             f"tensor table does not match the configuration: missing "
             f"{sorted(set(expected) - set(tensors))}, extra {sorted(set(tensors) - set(expected))}"
         )
-    for name, (out, fan_in) in (
-        (f"{net}.{i}.weight", s) for net in NETWORKS for i, s in enumerate(cfg.layer_shapes(net))
-    ):
-        if tensors[name].data.shape != (out, fan_in):
-            raise DfwError(f"{name}: shape {tensors[name].data.shape}, configuration implies {(out, fan_in)}")
+    for net in NETWORKS:
+        for i, (out, fan_in) in enumerate(cfg.layer_shapes(net)):
+            w, b = tensors[f"{net}.{i}.weight"], tensors[f"{net}.{i}.bias"]
+            if w.data.shape != (out, fan_in):
+                raise DfwError(f"{net}.{i}.weight: shape {w.data.shape}, configuration implies {(out, fan_in)}")
+            if b.data.shape != (out,) or b.dtype != "f32":
+                raise DfwError(f"{net}.{i}.bias: must be f32 of shape {(out,)}, is {b.dtype} {b.data.shape}")
     header = {"version": (major, minor), "file_len": file_len, "crc32": stored, "flags": flags}
     return cfg, tensors, header
 

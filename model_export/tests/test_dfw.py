@@ -38,12 +38,16 @@ def test_round_trip(paper_cfg, dtype):
         assert np.abs(got - arr).max() <= tol, name
 
 
-def test_crc_is_zlib(paper_cfg):
+def test_crc_agrees_with_rust(tmp_path, paper_cfg, dreamflow_bin):
     import zlib
 
+    assert zlib.crc32(b"123456789") == 0xCBF43926  # the check value the Rust CRC is tested against
     data = convert(paper_cfg, _weights(paper_cfg), "f32").data
     stored = int.from_bytes(data[60:64], "little")
-    assert stored == zlib.crc32(data[64:], zlib.crc32(data[:60]))
+    path = tmp_path / "crc.dfw"
+    path.write_bytes(data)
+    r = subprocess.run([dreamflow_bin, "inspect", path], capture_output=True, text=True, check=True)
+    assert f"crc32 {stored:#010x}" in r.stdout, r.stdout
     bad = bytearray(data)
     bad[-1] ^= 1
     with pytest.raises(dfw.DfwError, match="checksum"):
@@ -65,6 +69,42 @@ def test_rust_file_reads_in_python(tmp_path, dreamflow_bin):
         subprocess.run(
             [dreamflow_bin, "fixture", "--size", size, "--dtype", dtype, "--out", path], check=True, capture_output=True
         )
-        cfg, tensors, _ = dfw.read_dfw(path.read_bytes())
+        cfg, tensors, header = dfw.read_dfw(path.read_bytes())
         assert cfg.model_id.startswith("fixture-")
-        assert len(tensors) == len(cfg.tensor_names())
+        assert not cfg.trained and header["flags"] == 0
+        assert tensors["cfm.0.weight"].dtype == dtype
+        assert tensors["cfm.0.bias"].dtype == "f32"
+
+
+def _corrupt(data: bytes, at: int, value: bytes) -> bytes:
+    import zlib
+
+    b = bytearray(data)
+    b[at : at + len(value)] = value
+    b[60:64] = zlib.crc32(bytes(b[64:]), zlib.crc32(bytes(b[:60]))).to_bytes(4, "little")
+    return bytes(b)
+
+
+@pytest.mark.parametrize(
+    "what, at, value, pattern",
+    [
+        ("unknown flag", 48, b"\x02", "flags"),
+        ("bad rank", None, b"\x03", "rank"),
+        ("duplicate", "dup", None, "duplicate"),
+        ("misaligned data", "misalign", None, "misaligned"),
+    ],
+)
+def test_reader_refuses_what_rust_refuses(paper_cfg, what, at, value, pattern):
+    data = convert(paper_cfg, _weights(paper_cfg), "f32").data
+    toff = int.from_bytes(data[32:36], "little")
+    if at is None:
+        data = _corrupt(data, toff + 49, value)
+    elif at == "dup":
+        data = _corrupt(data, toff + 96, data[toff : toff + 48])
+    elif at == "misalign":
+        off = int.from_bytes(data[toff + 64 : toff + 72], "little")
+        data = _corrupt(data, toff + 64, (off + 4).to_bytes(8, "little"))
+    else:
+        data = _corrupt(data, at, value)
+    with pytest.raises(dfw.DfwError, match=pattern):
+        dfw.read_dfw(data)

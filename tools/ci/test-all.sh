@@ -27,11 +27,20 @@ cargo clippy --workspace --all-targets --locked -- -D warnings
 step "clippy (aarch64 core, warnings denied)"
 cargo clippy -p dreamflow-core --target aarch64-unknown-linux-gnu --all-targets --locked -- -D warnings
 
+# Kernel paths this CPU must run, from its flags: the suites fail, rather
+# than skip, when detection misses one of them.
+flags=$(grep -m1 '^flags' /proc/cpuinfo || true)
+req=""
+grep -qw avx2 <<<"$flags" && grep -qw fma <<<"$flags" && grep -qw f16c <<<"$flags" && req="avx2"
+grep -qw avx512f <<<"$flags" && grep -qw avx512bw <<<"$flags" && req="$req,avx512"
+grep -qw avx512_vnni <<<"$flags" && grep -qw avx512bw <<<"$flags" && req="$req,avx512-vnni"
+echo "required x86-64 kernel paths: ${req:-none}"
+
 step "tests (x86-64)"
-cargo test --workspace --locked
+DREAMFLOW_REQUIRE_KERNELS="$req" cargo test --workspace --locked
 
 step "core tests (aarch64 under qemu-user)"
-cargo test -p dreamflow-core --target aarch64-unknown-linux-gnu --locked
+DREAMFLOW_REQUIRE_KERNELS=neon cargo test -p dreamflow-core --target aarch64-unknown-linux-gnu --locked
 
 step "core build (thumbv7em-none-eabihf: no_std, no allocator)"
 cargo build -p dreamflow-core --target thumbv7em-none-eabihf --release --locked

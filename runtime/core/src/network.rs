@@ -37,6 +37,9 @@ impl DenseLayer<'_> {
 #[derive(Clone)]
 pub struct Scratch {
     bufs: [[f32; MAX_WIDTH]; 2],
+    /// Non-finite values seen in layer outputs (before activation) since
+    /// the last [`Scratch::take_nonfinite`].
+    pub nonfinite: u32,
     /// Quantized input of an int8 layer.
     pub xq: [i16; MAX_INT8_INPUT],
 }
@@ -46,8 +49,14 @@ impl Scratch {
     pub const fn new() -> Self {
         Self {
             bufs: [[0.0; MAX_WIDTH]; 2],
+            nonfinite: 0,
             xq: [0; MAX_INT8_INPUT],
         }
+    }
+
+    /// Returns and clears the non-finite count.
+    pub fn take_nonfinite(&mut self) -> u32 {
+        core::mem::take(&mut self.nonfinite)
     }
 }
 
@@ -123,6 +132,7 @@ impl<'w> Network<'w> {
             let input = if i == from { x } else { &src[..l.in_dim()] };
             let y = &mut dst[..l.out_dim()];
             kernels::dense(path, &l.weights, input, l.bias, y, &mut s.xq)?;
+            s.nonfinite += kernels::count_nonfinite(y);
             kernels::activate(path, l.activation, y);
             last = (i - from) % 2;
         }

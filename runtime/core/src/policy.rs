@@ -26,8 +26,10 @@ pub struct TickStatus {
     /// Observation elements that were non-finite and replaced by 0. Not
     /// normal: the caller must treat any as a fault and stop the robot.
     pub invalid_obs: u32,
-    /// Action components that came out non-finite and were replaced by 0.
-    /// Not normal (weights or arithmetic overflow): a fault.
+    /// Non-finite values produced inside the networks (any layer's output
+    /// before its activation, which could hide them) plus action
+    /// components that came out non-finite and were replaced by 0. Not
+    /// normal (arithmetic overflow): a fault.
     pub nonfinite_outputs: u32,
 }
 
@@ -203,6 +205,7 @@ impl<'w> Policy<'w> {
             let t = &mut self.t[..hidden];
             kernels::dense(self.path, &w_tau, &code[..td], pre, t, &mut self.scratch.xq)?;
             kernels::dense(self.path, &w_z, z_hat, t, h, &mut self.scratch.xq)?;
+            self.scratch.nonfinite += kernels::count_nonfinite(h);
             kernels::activate(self.path, first.activation, h);
             net.forward_from(1, self.path, h, v, &mut self.scratch)?;
             for (z, dv) in z_hat.iter_mut().zip(v.iter()) {
@@ -288,6 +291,7 @@ impl<'w> Policy<'w> {
         let (mut z_e, mut c, mut z_hat) =
             ([0f32; MAX_LATENT], [0f32; MAX_CONTEXT], [0f32; MAX_LATENT]);
         let path = self.path;
+        self.scratch.nonfinite = 0;
         self.nets[NetworkId::LocalEncoder as usize].forward(
             path,
             &self.map[..cells],
@@ -303,6 +307,7 @@ impl<'w> Policy<'w> {
         self.predict(&c[..cd], &z_e[..ld], &mut z_hat[..ld])?;
         let mut action = [0f32; ACTION_DIM];
         self.act(&c[..cd], &z_e[..ld], &z_hat[..ld], &mut action)?;
+        status.nonfinite_outputs = self.scratch.take_nonfinite();
         for a in action.iter_mut() {
             let (v, bad) = sanitize(*a, 0.0);
             *a = v;

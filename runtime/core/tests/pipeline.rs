@@ -178,3 +178,31 @@ fn every_tensor_is_bound_with_its_declared_shape() {
     // The "about 1.8 M multiply-adds" for the paper sizes.
     assert_eq!(p.config().macs_per_tick(), 1_744_768);
 }
+
+#[test]
+fn overflow_inside_a_network_is_reported_even_when_tanh_hides_it() {
+    // A CFM bias of 3e38 overflows to infinity inside the network; the
+    // actor's tanh would turn the result into a finite +-1. The tick must
+    // still report it as a fault.
+    let mut m = FloatModel::seeded(paper_spec(9), 9);
+    for b in m.layers[2][1].1.iter_mut() {
+        *b = 3e38;
+    }
+    for dtype in [Dtype::F32, Dtype::I8] {
+        let buf = AlignedBuf::new(&m.to_dfw(dtype));
+        let file = WeightFile::parse(buf.bytes()).unwrap();
+        let mut p = Policy::new(&file).unwrap();
+        let cfg = p.config().clone();
+        p.reset_history(&vec![0.1; cfg.obs_dim]).unwrap();
+        let out = p
+            .tick(&vec![0.0; cfg.map.cells()], &vec![0.1; cfg.obs_dim])
+            .unwrap();
+        assert!(out.action.iter().all(|a| a.is_finite()));
+        assert!(
+            out.status.nonfinite_outputs > 0,
+            "{dtype:?}: {:?}",
+            out.status
+        );
+        assert!(!out.status.is_ok());
+    }
+}

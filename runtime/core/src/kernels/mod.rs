@@ -52,6 +52,12 @@ impl<'a, T> MatRef<'a, T> {
         })
     }
 
+    /// Whether every row fits in `data` (what [`Self::new`] checks; the
+    /// fields are public, so [`dense`] checks again before any SIMD load).
+    pub fn fits(&self) -> bool {
+        Self::new(self.data, self.rows, self.cols, self.stride).is_some()
+    }
+
     /// Columns `start..start + n` of this view.
     pub fn columns(&self, start: usize, n: usize) -> Option<Self> {
         if start.checked_add(n)? > self.cols {
@@ -84,6 +90,15 @@ pub enum Weights<'a> {
 }
 
 impl<'a> Weights<'a> {
+    /// Whether the view fits its data.
+    pub fn fits(&self) -> bool {
+        match self {
+            Self::F32(m) => m.fits(),
+            Self::F16(m) => m.fits(),
+            Self::I8 { q, .. } => q.fits(),
+        }
+    }
+
     /// `(rows, cols)`.
     pub fn shape(&self) -> (usize, usize) {
         match self {
@@ -227,6 +242,13 @@ pub fn dense(
     xq: &mut [i16],
 ) -> Result<(), StageError> {
     let (rows, cols) = w.shape();
+    if !w.fits() {
+        return Err(StageError::Length {
+            what: "weight view (rows x stride) exceeds its data",
+            expected: rows * cols,
+            found: 0,
+        });
+    }
     check_len("dense input", x.len(), cols)?;
     check_len("dense bias", bias.len().min(rows), rows)?;
     check_len("dense output", y.len().min(rows), rows)?;
@@ -320,6 +342,16 @@ fn dense_i8(
         KernelPath::Neon => unsafe { neon::dense_i8_neon(q, scales, xq, s, b, y) },
         _ => portable::dense_i8(q, scales, xq, s, b, y),
     }
+}
+
+/// Number of non-finite values in `v`, counted branch-free (bit masks), so
+/// NaN or infinity produced inside a network is seen even where a later
+/// activation would map it to a finite value.
+#[inline]
+pub fn count_nonfinite(v: &[f32]) -> u32 {
+    v.iter()
+        .map(|x| ((x.to_bits() & 0x7FFF_FFFF) >= 0x7F80_0000) as u32)
+        .sum()
 }
 
 /// Error bound of a float kernel against [`reference`]: both compute the

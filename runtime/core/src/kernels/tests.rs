@@ -141,6 +141,14 @@ macro_rules! kernel_suite {
             fn supported() -> bool {
                 let ok = $path.is_supported();
                 if !ok {
+                    // CI lists the paths this machine must run (from its
+                    // CPU flags), so a missing path fails there.
+                    let required = std::env::var("DREAMFLOW_REQUIRE_KERNELS").unwrap_or_default();
+                    assert!(
+                        !required.split(',').any(|p| p.trim() == $path.name()),
+                        "kernel path {:?} is required (DREAMFLOW_REQUIRE_KERNELS) but not detected",
+                        $path
+                    );
                     std::eprintln!("SKIP: kernel path {:?} not supported on this CPU", $path);
                 }
                 ok

@@ -214,6 +214,12 @@ impl<'a> WeightFile<'a> {
 
     /// The `i`-th tensor-table entry, with its bounds checked.
     pub fn entry(&self, i: usize) -> Result<TensorRef<'a>, LoadError> {
+        if i >= self.tensor_count {
+            return Err(LoadError::InvalidField {
+                field: "tensor index",
+                value: i as u64,
+            });
+        }
         let at = self.table_offset + i * layout::TENSOR_ENTRY_LEN;
         let e = &self.bytes[at..at + layout::TENSOR_ENTRY_LEN];
         let raw_name = &e[entry::NAME..entry::NAME + NAME_LEN];

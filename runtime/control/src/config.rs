@@ -1,0 +1,293 @@
+//! Loop configuration (TOML): rates, limits, timeouts, real-time settings,
+//! devices and the weight file. Every field has a documented default;
+//! unknown keys are refused; validation errors name the key.
+
+use serde::Deserialize;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// A configuration that does not validate; `key` is the dotted TOML path.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    /// Dotted key, e.g. `limits.vx_max`.
+    pub key: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}", self.key, self.message)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// Rates.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Rates {
+    /// Loop rate (Hz).
+    pub loop_hz: f64,
+    /// Run the policy every N-th tick (hold its command in between).
+    pub policy_every: u32,
+}
+
+impl Default for Rates {
+    fn default() -> Self {
+        Self {
+            loop_hz: 50.0,
+            policy_every: 1,
+        }
+    }
+}
+
+/// Command limits (Go2 navigation defaults).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Limits {
+    /// |vx| limit (m/s).
+    pub vx_max: f32,
+    /// |vy| limit (m/s).
+    pub vy_max: f32,
+    /// |wz| limit (rad/s).
+    pub wz_max: f32,
+    /// Linear acceleration limit per axis (m/s^2), also the stopping ramp.
+    pub lin_acc_max: f32,
+    /// Angular acceleration limit (rad/s^2), also the stopping ramp.
+    pub ang_acc_max: f32,
+    /// Goal counts as reached within this distance (m).
+    pub goal_tolerance: f32,
+    /// Largest plausible |body velocity| in a robot state (m/s); beyond it
+    /// the state is rejected.
+    pub state_speed_max: f32,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            vx_max: 1.0,
+            vy_max: 1.0,
+            wz_max: 1.0,
+            lin_acc_max: 2.0,
+            ang_acc_max: 4.0,
+            goal_tolerance: 0.4,
+            state_speed_max: 5.0,
+        }
+    }
+}
+
+/// Staleness timeouts (s) of each input.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Timeouts {
+    /// Height map (elevation mapping runs at a few Hz).
+    pub map_s: f64,
+    /// Robot state.
+    pub state_s: f64,
+    /// Goal.
+    pub goal_s: f64,
+}
+
+impl Default for Timeouts {
+    fn default() -> Self {
+        Self {
+            map_s: 0.5,
+            state_s: 0.1,
+            goal_s: 5.0,
+        }
+    }
+}
+
+/// Real-time settings; each is attempted and reported, never silently
+/// skipped.
+#[derive(Debug, Clone, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Realtime {
+    /// SCHED_FIFO priority (1..=99), 0 for none.
+    pub fifo_priority: i32,
+    /// Lock all memory (`mlockall`).
+    pub lock_memory: bool,
+    /// Pin the loop thread to this CPU.
+    pub cpu: Option<usize>,
+}
+
+/// Devices and files.
+#[derive(Debug, Clone, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Io {
+    /// The `.dfw` weight file.
+    pub weights: Option<PathBuf>,
+    /// Flight-recorder log file.
+    pub log: Option<PathBuf>,
+    /// Serial device of the low-level controller link.
+    pub serial: Option<String>,
+    /// CAN interface of the low-level controller link.
+    pub can: Option<String>,
+}
+
+/// The whole configuration.
+#[derive(Debug, Clone, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Rates.
+    pub rates: Rates,
+    /// Limits.
+    pub limits: Limits,
+    /// Timeouts.
+    pub timeouts: Timeouts,
+    /// Real-time settings.
+    pub realtime: Realtime,
+    /// Devices and files.
+    pub io: Io,
+}
+
+fn err(key: &str, message: impl Into<String>) -> ConfigError {
+    ConfigError {
+        key: key.into(),
+        message: message.into(),
+    }
+}
+
+impl Config {
+    /// Parses and validates TOML text.
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| {
+            let msg = e.message().to_string();
+            // toml names unknown fields and types in the message; the span
+            // gives the place.
+            let key = e
+                .span()
+                .map(|s| text[..s.start].lines().count().to_string())
+                .map(|line| format!("line {line}"))
+                .unwrap_or_else(|| "config".into());
+            err(&key, msg)
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Reads and validates a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| err(&path.display().to_string(), e.to_string()))?;
+        Self::from_toml(&text)
+    }
+
+    /// Checks every value; the error names the first bad key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let r = &self.rates;
+        if !(r.loop_hz.is_finite() && r.loop_hz > 0.0 && r.loop_hz <= 2000.0) {
+            return Err(err(
+                "rates.loop_hz",
+                format!("must be in (0, 2000], got {}", r.loop_hz),
+            ));
+        }
+        if r.policy_every == 0 {
+            return Err(err("rates.policy_every", "must be >= 1"));
+        }
+        let l = &self.limits;
+        for (k, v) in [
+            ("limits.vx_max", l.vx_max),
+            ("limits.vy_max", l.vy_max),
+            ("limits.wz_max", l.wz_max),
+            ("limits.lin_acc_max", l.lin_acc_max),
+            ("limits.ang_acc_max", l.ang_acc_max),
+            ("limits.goal_tolerance", l.goal_tolerance),
+            ("limits.state_speed_max", l.state_speed_max),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(err(k, format!("must be finite and > 0, got {v}")));
+            }
+        }
+        let t = &self.timeouts;
+        for (k, v) in [
+            ("timeouts.map_s", t.map_s),
+            ("timeouts.state_s", t.state_s),
+            ("timeouts.goal_s", t.goal_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(err(k, format!("must be finite and > 0, got {v}")));
+            }
+        }
+        if !(0..=99).contains(&self.realtime.fifo_priority) {
+            return Err(err("realtime.fifo_priority", "must be 0 (off) or 1..=99"));
+        }
+        Ok(())
+    }
+
+    /// The loop period (ns).
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rates.loop_hz).round() as u64
+    }
+
+    /// Upper bound of the stopping ramp (s): the time to bring the largest
+    /// allowed command to zero at the acceleration limits.
+    pub fn stop_time_bound_s(&self) -> f64 {
+        let l = &self.limits;
+        let lin = (l.vx_max.max(l.vy_max) / l.lin_acc_max) as f64;
+        let ang = (l.wz_max / l.ang_acc_max) as f64;
+        lin.max(ang) + 1.0 / self.rates.loop_hz
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid() {
+        let c = Config::from_toml("").unwrap();
+        assert_eq!(c.rates.loop_hz, 50.0);
+        assert_eq!(c.period_ns(), 20_000_000);
+        assert!((c.stop_time_bound_s() - 0.52).abs() < 1e-9);
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        let e = Config::from_toml("[limits]\nvx_max = -1.0\n").unwrap_err();
+        assert_eq!(e.key, "limits.vx_max");
+        let e = Config::from_toml("[rates]\npolicy_every = 0\n").unwrap_err();
+        assert_eq!(e.key, "rates.policy_every");
+        let e = Config::from_toml("[timeouts]\nmap_s = 0.0\n").unwrap_err();
+        assert_eq!(e.key, "timeouts.map_s");
+        let e = Config::from_toml("[realtime]\nfifo_priority = 120\n").unwrap_err();
+        assert_eq!(e.key, "realtime.fifo_priority");
+    }
+
+    #[test]
+    fn unknown_keys_are_refused() {
+        let e = Config::from_toml("[limits]\nvx_maxx = 1.0\n").unwrap_err();
+        assert!(e.message.contains("vx_maxx"), "{e}");
+        let e = Config::from_toml("[rate]\nloop_hz = 1.0\n").unwrap_err();
+        assert!(e.message.contains("rate"), "{e}");
+    }
+
+    #[test]
+    fn full_file_parses() {
+        let c = Config::from_toml(
+            r#"
+            [rates]
+            loop_hz = 100.0
+            policy_every = 2
+            [limits]
+            vx_max = 0.8
+            [timeouts]
+            state_s = 0.05
+            [realtime]
+            fifo_priority = 80
+            lock_memory = true
+            cpu = 1
+            [io]
+            weights = "weights/go2.dfw"
+            serial = "/dev/ttyUSB0"
+            "#,
+        )
+        .unwrap();
+        assert_eq!(c.rates.policy_every, 2);
+        assert_eq!(c.limits.vx_max, 0.8);
+        assert_eq!(c.limits.vy_max, 1.0);
+        assert_eq!(c.realtime.cpu, Some(1));
+        assert_eq!(c.io.serial.as_deref(), Some("/dev/ttyUSB0"));
+    }
+}

@@ -1,0 +1,28 @@
+//! # dreamflow-control
+//!
+//! The std side around the inference core, what makes it safe on a robot:
+//!
+//! - [`controller`]: the loop's logic as a deterministic step function of
+//!   (inputs, time); the very same code runs in real time, in the simulator
+//!   and in replay;
+//! - [`safety`]: the mode state machine, command limits and ramps;
+//! - [`watchdog`]: per-input staleness;
+//! - [`observation`]: the raw observation vector as the weight file
+//!   declares it;
+//! - [`recorder`] and [`replay`]: the flight recorder (preallocated ring,
+//!   disk writer thread outside the tick) and bit-exact replay;
+//! - [`rt`]: the fixed-rate loop on absolute deadlines, with real-time
+//!   settings and deadline accounting;
+//! - [`config`]: the TOML configuration with errors that name the key.
+//!
+//! Behaviour is documented in `docs/control-loop.md`.
+
+pub mod config;
+pub mod controller;
+pub mod messages;
+pub mod observation;
+pub mod recorder;
+pub mod replay;
+pub mod rt;
+pub mod safety;
+pub mod watchdog;
