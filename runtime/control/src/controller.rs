@@ -226,7 +226,10 @@ impl<'w> Controller<'w> {
                 // observation (a reset is a gap in the stream).
                 let _ = self.policy.reset_history(&self.obs[..d]);
             }
-            if self.active_ticks.is_multiple_of(self.cfg.rates.policy_every as u64) {
+            if self
+                .active_ticks
+                .is_multiple_of(self.cfg.rates.policy_every as u64)
+            {
                 let cells = self.policy.config().map.cells();
                 match self.policy.tick(&self.map.cells[..cells], &self.obs[..d]) {
                     Ok(out) => {

@@ -35,7 +35,7 @@ pub struct Timing {
 /// Bytes of one record for a map of `cells` cells.
 pub fn record_len(cells: usize) -> usize {
     8 + 8 + 1 + 1 // tick, now, flags, operator
-        + 8 + 37 * 4 // state
+        + 8 + 36 * 4 // state
         + 8 + 8 + 4 // goal
         + 8 + 2 + 4 * cells // map
         + 1 + 1 + 2 + 12 + 12 + 12 // outputs

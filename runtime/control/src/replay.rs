@@ -65,16 +65,17 @@ impl std::error::Error for ReplayError {}
 
 fn first_difference(a: &StepOutput, b: &StepOutput) -> Option<&'static str> {
     let bits = |v: &[f32; 3]| v.map(f32::to_bits);
+    // Upstream first: the policy's outputs, then what safety made of them.
     if a.mode != b.mode {
         Some("mode")
-    } else if bits(&a.command) != bits(&b.command) {
-        Some("command")
-    } else if bits(&a.policy_action) != bits(&b.policy_action) {
-        Some("policy_action")
     } else if a.ran_policy != b.ran_policy {
         Some("ran_policy")
+    } else if bits(&a.policy_action) != bits(&b.policy_action) {
+        Some("policy_action")
     } else if a.status != b.status {
         Some("status")
+    } else if bits(&a.command) != bits(&b.command) {
+        Some("command")
     } else if a.reasons != b.reasons {
         Some("reasons")
     } else if a.tick != b.tick {

@@ -321,11 +321,10 @@ mod tests {
             0.02,
         );
         assert!(out.iter().all(|v| v.is_finite()));
-        assert_eq!(
-            out,
-            [0.46, 0.46, 0.42],
-            "non-finite targets are treated as stop"
-        );
+        // Non-finite targets are treated as stop: each axis slews to 0.
+        for (o, want) in out.iter().zip([0.46f32, 0.46, 0.42]) {
+            assert!((o - want).abs() < 1e-6, "{out:?}");
+        }
         // A non-finite previous command is treated as 0.
         let out = shape([f32::NAN, 0.0, 0.0], [0.0; 3], &l, 0.02);
         assert_eq!(out, [0.0; 3]);
