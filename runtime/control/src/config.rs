@@ -110,6 +110,10 @@ pub struct Realtime {
     pub lock_memory: bool,
     /// Pin the loop thread to this CPU.
     pub cpu: Option<usize>,
+    /// Spin the last `spin_us` microseconds before each deadline instead of
+    /// sleeping (0: sleep only). Costs CPU; helps where timer wake-ups are
+    /// late.
+    pub spin_us: u32,
 }
 
 /// Devices and files.
@@ -212,6 +216,12 @@ impl Config {
         }
         if !(0..=99).contains(&self.realtime.fifo_priority) {
             return Err(err("realtime.fifo_priority", "must be 0 (off) or 1..=99"));
+        }
+        if self.realtime.spin_us as u64 * 1000 >= self.period_ns() {
+            return Err(err(
+                "realtime.spin_us",
+                "must be shorter than the loop period",
+            ));
         }
         Ok(())
     }

@@ -172,19 +172,35 @@ impl LoopStats {
     }
 }
 
+/// Sleeps until `deadline_ns - spin_ns`, then spins on the clock until the
+/// deadline: trades CPU time for a smaller wake-up error where the OS's
+/// timer wake-ups are late (virtual machines).
+pub fn wait_until(deadline_ns: u64, spin_ns: u64) {
+    if spin_ns == 0 {
+        sleep_until(deadline_ns);
+        return;
+    }
+    sleep_until(deadline_ns.saturating_sub(spin_ns));
+    while monotonic_ns() < deadline_ns {
+        std::hint::spin_loop();
+    }
+}
+
 /// Runs `body(tick, deadline_ns, wake_error_ns)` every `period_ns` on
 /// absolute deadlines until it returns false or `max_ticks` ran. A step
 /// that overruns the next deadline is counted, and the deadlines it ate
 /// are skipped (counted as missed) rather than run late in a burst.
+/// `spin_ns` > 0 spins the last part of each wait ([`wait_until`]).
 pub fn run_fixed_rate(
     period_ns: u64,
+    spin_ns: u64,
     max_ticks: u64,
     stats: &mut LoopStats,
     mut body: impl FnMut(u64, u64, i64) -> bool,
 ) {
     let mut deadline = monotonic_ns() + period_ns;
     for tick in 0..max_ticks {
-        sleep_until(deadline);
+        wait_until(deadline, spin_ns);
         let woke = monotonic_ns();
         let wake_error = woke as i64 - deadline as i64;
         if stats.wake_errors_ns.len() < stats.wake_errors_ns.capacity() {
@@ -217,7 +233,7 @@ mod tests {
     fn overruns_are_counted_and_skipped() {
         let mut stats = LoopStats::with_capacity(10);
         let period = 2_000_000;
-        run_fixed_rate(period, 4, &mut stats, |tick, _, _| {
+        run_fixed_rate(period, 0, 4, &mut stats, |tick, _, _| {
             if tick == 1 {
                 std::thread::sleep(std::time::Duration::from_nanos(3 * period));
             }

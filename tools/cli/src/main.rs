@@ -9,7 +9,12 @@
 //!   and int8, built in memory (the default job until trained weights ship);
 //! - `dreamflow stages F.dfw IN.safetensors --out OUT.safetensors` runs every
 //!   stage on golden inputs (model_export's golden format) and writes the
-//!   runtime's outputs, for parity tests against PyTorch and ONNX Runtime.
+//!   runtime's outputs, for parity tests against PyTorch and ONNX Runtime;
+//! - `dreamflow loop [--weights F.dfw] [--config C.toml] --seconds S --log L`
+//!   runs the real-time loop against a kinematic stand-in for the robot
+//!   (until the simulator and the robot link land) and records it;
+//! - `dreamflow replay L --weights F.dfw` replays a log bit for bit and
+//!   reports the first divergence.
 
 use clap::{Parser, Subcommand, ValueEnum};
 use dreamflow_core::{Dtype, KernelPath, NetworkId, Policy, WeightFile};
@@ -20,6 +25,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 mod stages;
+mod standin;
 
 #[derive(Parser)]
 #[command(name = "dreamflow", version, about = "DreamFlow Runtime command line")]
@@ -92,6 +98,29 @@ enum Command {
         #[arg(long)]
         kernels: Option<String>,
     },
+    /// Run the real-time loop against a kinematic robot stand-in, recording it.
+    Loop {
+        /// Weight file; default: the paper-size int8 test fixture.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Loop configuration (TOML); default: the built-in defaults.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Seconds to run.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Flight-recorder log to write.
+        #[arg(long)]
+        log: PathBuf,
+    },
+    /// Replay a flight-recorder log and report the first divergence.
+    Replay {
+        /// The log.
+        log: PathBuf,
+        /// Weight file to replay with; default: the paper-size int8 fixture.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+    },
     /// Load a weight file and run ticks on seeded synthetic inputs.
     Run {
         /// The `.dfw` file.
@@ -159,6 +188,13 @@ fn run(cmd: Command) -> Result<(), String> {
             }
             Ok(())
         }
+        Command::Loop {
+            weights,
+            config,
+            seconds,
+            log,
+        } => standin::run_loop(weights.as_deref(), config.as_deref(), seconds, &log),
+        Command::Replay { log, weights } => standin::replay(&log, weights.as_deref()),
         Command::Stages {
             file,
             inputs,

@@ -1,0 +1,192 @@
+//! `dreamflow loop` and `dreamflow replay`: the real-time loop run against a
+//! kinematic stand-in for the robot (it tracks every command exactly, sees
+//! flat ground with unknown cells, and gets a goal 4 m ahead), recorded by
+//! the flight recorder; and the replay of such a log. The stand-in is for
+//! trying the loop without hardware; the simulator and the robot link are
+//! separate issues.
+
+use dreamflow_control::config::Config;
+use dreamflow_control::controller::Controller;
+use dreamflow_control::messages::{Goal, HeightMap, Operator, RobotState, StepInputs};
+use dreamflow_control::recorder::{record_len, LogHeader, Recorder, Timing};
+use dreamflow_control::replay;
+use dreamflow_control::rt::{apply_realtime, monotonic_ns, run_fixed_rate, LoopStats};
+use dreamflow_core::{Dtype, Policy, WeightFile};
+use dreamflow_testkit::fixture::{paper_spec, FloatModel};
+use dreamflow_testkit::AlignedBuf;
+use std::path::Path;
+use std::time::Duration;
+
+fn weights(path: Option<&Path>) -> Result<AlignedBuf, String> {
+    match path {
+        Some(p) => AlignedBuf::read(p).map_err(|e| format!("{}: {e}", p.display())),
+        None => Ok(AlignedBuf::new(
+            &FloatModel::seeded(paper_spec(1), 1).to_dfw(Dtype::I8),
+        )),
+    }
+}
+
+/// Runs the loop for `seconds` and records it to `log`.
+pub fn run_loop(
+    weights_path: Option<&Path>,
+    config: Option<&Path>,
+    seconds: f64,
+    log: &Path,
+) -> Result<(), String> {
+    let (cfg, cfg_text) = match config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).map_err(|e| format!("{}: {e}", p.display()))?;
+            (Config::from_toml(&text).map_err(|e| e.to_string())?, text)
+        }
+        None => (Config::default(), String::new()),
+    };
+    let buf = weights(weights_path)?;
+    let file = WeightFile::parse(buf.bytes()).map_err(|e| e.to_string())?;
+    let policy = Policy::new(&file).map_err(|e| e.to_string())?;
+    let cells = policy.config().map.cells();
+    println!(
+        "model `{}` ({}), kernels {}",
+        policy.config().model_id_str(),
+        if file.is_trained() {
+            "trained"
+        } else {
+            "TEST FIXTURE, not trained"
+        },
+        policy.kernel_path().name()
+    );
+    let header = LogHeader {
+        map_cells: cells as u32,
+        record_len: record_len(cells) as u32,
+        weights_crc32: file.crc32,
+        kernels: policy.kernel_path().name().into(),
+        config_toml: cfg_text,
+    };
+    let sink = std::io::BufWriter::new(
+        std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?,
+    );
+    let rec = Recorder::start(sink, &header, 4096, Duration::from_millis(5))
+        .map_err(|e| e.to_string())?;
+    println!("real-time settings: {}", apply_realtime(&cfg.realtime));
+    let mut ctl = Box::new(Controller::new(cfg.clone(), policy));
+    let dt = 1.0 / cfg.rates.loop_hz as f32;
+    let (mut pos, mut yaw, mut vel) = ([0f32; 2], 0f32, [0f32; 3]);
+    let mut inputs = Box::new(StepInputs {
+        state: None,
+        goal: None,
+        map: Some(HeightMap {
+            len: cells as u16,
+            ..Default::default()
+        }),
+        operator: Operator {
+            enable: true,
+            estop: false,
+            reset: false,
+        },
+    });
+    for (i, c) in inputs.map.as_mut().expect("map").cells[..cells]
+        .iter_mut()
+        .enumerate()
+    {
+        *c = if i % 5 == 0 { f32::NAN } else { 0.0 };
+    }
+    let ticks = (seconds * cfg.rates.loop_hz).round() as u64;
+    let mut stats = LoopStats::with_capacity(ticks as usize);
+    let mut last = None;
+    run_fixed_rate(
+        cfg.period_ns(),
+        cfg.realtime.spin_us as u64 * 1000,
+        ticks,
+        &mut stats,
+        |tick, deadline, wake| {
+            let t0 = monotonic_ns();
+            inputs.state = Some(RobotState {
+                stamp_ns: deadline,
+                base_lin_vel: [vel[0], vel[1], 0.0],
+                base_ang_vel: [0.0, 0.0, vel[2]],
+                projected_gravity: [0.0, 0.0, -1.0],
+                position: pos,
+                yaw,
+                ..Default::default()
+            });
+            inputs.goal = Some(Goal {
+                stamp_ns: deadline,
+                position: [4.0, 0.5],
+                id: 1,
+            });
+            inputs.map.as_mut().expect("map").stamp_ns = deadline;
+            let out = ctl.step(deadline, &inputs);
+            let compute = (monotonic_ns() - t0) as u32;
+            rec.push(
+                deadline,
+                &inputs,
+                &out,
+                Timing {
+                    wake_error_ns: wake,
+                    compute_ns: compute,
+                },
+            );
+            let (s, c) = yaw.sin_cos();
+            pos[0] += (c * out.command[0] - s * out.command[1]) * dt;
+            pos[1] += (s * out.command[0] + c * out.command[1]) * dt;
+            yaw += out.command[2] * dt;
+            vel = out.command;
+            if tick % (cfg.rates.loop_hz as u64) == 0 {
+                println!(
+                    "t {:>5.1} s  mode {:?}  cmd ({:+.3}, {:+.3}, {:+.3})  pos ({:+.2}, {:+.2})",
+                    tick as f64 / cfg.rates.loop_hz,
+                    out.mode,
+                    out.command[0],
+                    out.command[1],
+                    out.command[2],
+                    pos[0],
+                    pos[1]
+                );
+            }
+            last = Some(out);
+            true
+        },
+    );
+    let dropped = rec.dropped();
+    let written = rec.finish().map_err(|e| e.to_string())?;
+    let (p50, p99, p999, max) = stats.percentiles().unwrap_or_default();
+    println!(
+        "{} ticks, {} overruns, {} missed deadlines; wake-up error p50 {:.1} us p99 {:.1} us p99.9 {:.1} us max {:.1} us",
+        stats.ticks,
+        stats.overruns,
+        stats.missed_deadlines,
+        p50 as f64 / 1e3,
+        p99 as f64 / 1e3,
+        p999 as f64 / 1e3,
+        max as f64 / 1e3
+    );
+    println!(
+        "counters {:?}; last mode {:?}",
+        ctl.counters(),
+        last.map(|o| o.mode)
+    );
+    println!(
+        "recorded {written} steps to {} ({dropped} dropped)",
+        log.display()
+    );
+    Ok(())
+}
+
+/// Replays `log`.
+pub fn replay(log: &Path, weights_path: Option<&Path>) -> Result<(), String> {
+    let bytes = std::fs::read(log).map_err(|e| format!("{}: {e}", log.display()))?;
+    let buf = weights(weights_path)?;
+    let r = replay::replay(&bytes, buf.bytes()).map_err(|e| e.to_string())?;
+    if !r.same_weights {
+        println!("note: the weight file differs from the one recorded (CRC-32)");
+    }
+    match r.divergence {
+        None => {
+            println!("{} steps replayed: identical bit for bit", r.records);
+            Ok(())
+        }
+        Some(d) => Err(format!(
+            "diverged at tick {} in `{}`: recorded {:?}, replayed {:?}",
+            d.tick, d.field, d.recorded, d.replayed
+        )),
+    }
+}
