@@ -153,19 +153,38 @@ fn err(key: &str, message: impl Into<String>) -> ConfigError {
     }
 }
 
+/// The dotted key of the TOML line holding byte `at`: the enclosing
+/// `[table]` and the key before `=` (for errors of the TOML decoder, which
+/// give a byte span).
+fn key_at(text: &str, at: usize) -> String {
+    let before = &text[..at.min(text.len())];
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    let line = text[line_start..].lines().next().unwrap_or("");
+    let key = line.split('=').next().unwrap_or("").trim();
+    let table = before[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim());
+    match (table, key.is_empty() || key.starts_with('[')) {
+        (_, true) => line
+            .trim()
+            .trim_matches(|c| c == '[' || c == ']')
+            .to_string(),
+        (Some(t), false) => format!("{t}.{key}"),
+        (None, false) => key.to_string(),
+    }
+}
+
 impl Config {
     /// Parses and validates TOML text.
     pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
         let cfg: Config = toml::from_str(text).map_err(|e| {
-            let msg = e.message().to_string();
-            // toml names unknown fields and types in the message; the span
-            // gives the place.
             let key = e
                 .span()
-                .map(|s| text[..s.start].lines().count().to_string())
-                .map(|line| format!("line {line}"))
-                .unwrap_or_else(|| "config".into());
-            err(&key, msg)
+                .map_or_else(|| "config".to_string(), |s| key_at(text, s.start));
+            err(&key, e.message().to_string())
         })?;
         cfg.validate()?;
         Ok(cfg)
@@ -263,6 +282,15 @@ mod tests {
         assert_eq!(e.key, "timeouts.map_s");
         let e = Config::from_toml("[realtime]\nfifo_priority = 120\n").unwrap_err();
         assert_eq!(e.key, "realtime.fifo_priority");
+    }
+
+    #[test]
+    fn type_errors_name_the_key() {
+        let e = Config::from_toml("[rates]\nloop_hz = 50.0\n[limits]\nvx_max = \"fast\"\n")
+            .unwrap_err();
+        assert_eq!(e.key, "limits.vx_max", "{e}");
+        let e = Config::from_toml("[realtime]\ncpu = -1\n").unwrap_err();
+        assert_eq!(e.key, "realtime.cpu", "{e}");
     }
 
     #[test]
