@@ -1,0 +1,19 @@
+//! # dreamflow-sim
+//!
+//! One simulator for training, evaluation and hardware-in-the-loop tests: a
+//! deterministic 2.5-D world (a height grid with boxes, walls and pits), a
+//! Go2-sized robot driven by body-velocity commands through a model of the
+//! locomotion controller's tracking, footprint collisions that block motion
+//! and are counted, and the robot's two height maps: the local one as the
+//! LiDAR sees it (occluded cells unknown) and the privileged extended one.
+//! Constants and definitions are in `docs/simulator.md`.
+//!
+//! Same seed, same bits: every random draw comes from a seeded SplitMix64.
+
+pub mod robot;
+pub mod sensing;
+pub mod world;
+
+pub use robot::{Pose, Robot, TrackingModel};
+pub use sensing::{MapSpec, Sensor};
+pub use world::World;

@@ -1,0 +1,129 @@
+//! The robot's height maps, robot-centric and yaw-aligned, in the layout of
+//! the weight file (row `r` along body +x, column `c` along body +y, cell
+//! centre `center + ((r - (rows-1)/2) res, (c - (cols-1)/2) res)`):
+//!
+//! - the local map as the LiDAR sees it: a cell is unknown (NaN) when the
+//!   straight line from the sensor to the terrain at the cell passes below
+//!   the terrain of another cell on the way; visible cells get seeded
+//!   uniform noise;
+//! - the extended map: exact terrain heights, unoccluded (occlusion is an
+//!   option for studies).
+
+use crate::robot::Pose;
+use crate::world::World;
+use dreamflow_testkit::rng::SplitMix64;
+
+/// Geometry of one robot-centric map.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MapSpec {
+    /// Cells along body x.
+    pub rows: usize,
+    /// Cells along body y.
+    pub cols: usize,
+    /// Cell size (m).
+    pub resolution: f32,
+    /// Map centre in the body frame (m).
+    pub center: [f32; 2],
+}
+
+impl MapSpec {
+    /// The paper's local map: 3 m x 2 m at 0.1 m.
+    pub const LOCAL: Self = Self {
+        rows: 30,
+        cols: 20,
+        resolution: 0.1,
+        center: [0.0, 0.0],
+    };
+    /// The paper's extended map: 6 m x 4 m at 0.1 m.
+    pub const EXTENDED: Self = Self {
+        rows: 60,
+        cols: 40,
+        resolution: 0.1,
+        center: [0.0, 0.0],
+    };
+
+    /// Number of cells.
+    pub fn cells(&self) -> usize {
+        self.rows * self.cols
+    }
+
+    /// Body-frame centre of cell `(r, c)`.
+    pub fn cell_center(&self, r: usize, c: usize) -> [f32; 2] {
+        [
+            self.center[0] + (r as f32 - (self.rows as f32 - 1.0) / 2.0) * self.resolution,
+            self.center[1] + (c as f32 - (self.cols as f32 - 1.0) / 2.0) * self.resolution,
+        ]
+    }
+}
+
+/// The LiDAR model.
+#[derive(Clone, Debug)]
+pub struct Sensor {
+    /// Sensor height above the ground under the robot (m).
+    pub height: f32,
+    /// Noise half-width on visible cells (m).
+    pub noise: f32,
+    rng: SplitMix64,
+}
+
+impl Sensor {
+    /// A sensor at the Go2's LiDAR height (0.45 m), noise from `seed`.
+    pub fn new(seed: u64) -> Self {
+        Self {
+            height: 0.45,
+            noise: 0.01,
+            rng: SplitMix64::new(seed),
+        }
+    }
+
+    /// Whether the terrain at world point `(x, y)` is visible from the
+    /// sensor above `pose`: the ray is marched in steps of half a world
+    /// cell and must stay above the terrain (with 1 cm of slack).
+    pub fn visible(&self, world: &World, pose: &Pose, x: f32, y: f32) -> bool {
+        let target = world.height(x, y);
+        let target_cell = world.cell(x, y);
+        let (dx, dy) = (x - pose.x, y - pose.y);
+        let dist = (dx * dx + dy * dy).sqrt();
+        let n = (dist / (world.resolution * 0.5)).floor() as usize;
+        for k in 1..n {
+            let t = k as f32 / n as f32;
+            let ray = self.height + t * (target - self.height);
+            let (px, py) = (pose.x + t * dx, pose.y + t * dy);
+            // The target cell's own terrain does not hide it: a raised cell
+            // is seen by its face (elevation mapping keeps the top of the
+            // returns).
+            if world.cell(px, py) != target_cell && world.height(px, py) > ray + 0.01 {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Fills `out` (`spec.cells()`) with the map around `pose`; with
+    /// `occlusion`, hidden cells are NaN and visible ones noisy.
+    pub fn scan(
+        &mut self,
+        world: &World,
+        pose: &Pose,
+        spec: &MapSpec,
+        occlusion: bool,
+        out: &mut [f32],
+    ) {
+        let (s, c) = pose.yaw.sin_cos();
+        for r in 0..spec.rows {
+            for col in 0..spec.cols {
+                let [bx, by] = spec.cell_center(r, col);
+                let x = pose.x + c * bx - s * by;
+                let y = pose.y + s * bx + c * by;
+                let h = world.height(x, y);
+                out[r * spec.cols + col] = if !occlusion {
+                    h
+                } else if self.visible(world, pose, x, y) {
+                    h + (self.rng.unit_f32() * 2.0 - 1.0) * self.noise
+                } else {
+                    f32::NAN
+                };
+            }
+        }
+    }
+}
