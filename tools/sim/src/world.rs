@@ -48,7 +48,7 @@ impl World {
         let c = ((x - self.origin[0]) / self.resolution).floor();
         let r = ((y - self.origin[1]) / self.resolution).floor();
         (c >= 0.0 && r >= 0.0 && (c as usize) < self.cols && (r as usize) < self.rows)
-            .then(|| (r as usize, c as usize))
+            .then_some((r as usize, c as usize))
     }
 
     /// Terrain height at `(x, y)` (nearest cell; outside: a wall).
