@@ -45,10 +45,18 @@ impl World {
 
     /// The cell holding world point `(x, y)`, if inside.
     pub fn cell(&self, x: f32, y: f32) -> Option<(usize, usize)> {
-        let c = ((x - self.origin[0]) / self.resolution).floor();
-        let r = ((y - self.origin[1]) / self.resolution).floor();
-        (c >= 0.0 && r >= 0.0 && (c as usize) < self.cols && (r as usize) < self.rows)
-            .then_some((r as usize, c as usize))
+        let fc = (x - self.origin[0]) / self.resolution;
+        let fr = (y - self.origin[1]) / self.resolution;
+        // Truncation is floor for non-negative values (and avoids a libm
+        // call on the x86-64 baseline, which has no rounding instruction);
+        // NaN fails the comparisons.
+        if fc >= 0.0 && fr >= 0.0 {
+            let (c, r) = (fc as usize, fr as usize);
+            if c < self.cols && r < self.rows {
+                return Some((r, c));
+            }
+        }
+        None
     }
 
     /// Terrain height at `(x, y)` (nearest cell; outside: a wall).
