@@ -10,7 +10,10 @@
 //!
 //! Same seed, same bits: every random draw comes from a seeded SplitMix64.
 
+pub mod episode;
+pub mod planner;
 pub mod robot;
+pub mod scenario;
 pub mod sensing;
 pub mod world;
 

@@ -170,3 +170,63 @@ fn same_seed_same_bits() {
     assert_eq!(run(7), run(7));
     assert_ne!(run(7).0, run(8).0, "the seed matters");
 }
+
+#[test]
+fn generated_scenarios_are_solvable() {
+    use dreamflow_sim::planner::shortest_path;
+    use dreamflow_sim::scenario::{hallway, maze_easy, maze_hard, pits, training};
+    let model = TrackingModel::default();
+    let mut all = vec![hallway(), maze_easy(), maze_hard()];
+    for seed in 0..12 {
+        all.push(training(seed, 0.05 + 0.04 * seed as f32));
+        all.push(pits(seed, 0.2));
+    }
+    for s in &all {
+        let l = shortest_path(&s.world, &model, [s.start.x, s.start.y], s.goal)
+            .unwrap_or_else(|| panic!("{} unsolvable", s.name));
+        assert!((l - s.shortest).abs() < 1e-4);
+        assert!(
+            !Robot::collides(&s.world, &model, &s.start),
+            "{} starts in collision",
+            s.name
+        );
+    }
+    let (easy, hard) = (maze_easy(), maze_hard());
+    assert!(
+        hard.shortest > 2.0 * easy.shortest,
+        "hard goal lies behind dead ends"
+    );
+    assert!(
+        all.iter()
+            .any(|s| s.world.heights.iter().any(|&h| h < -0.15)),
+        "pits present"
+    );
+}
+
+#[test]
+fn episode_metrics() {
+    use dreamflow_sim::episode::{metrics, Episode};
+    use dreamflow_sim::scenario::hallway;
+    let s = hallway();
+    // Drive straight down the hallway: success, SPL close to 1, no collision.
+    let mut ep = Episode::new(&s, 1);
+    let rec = loop {
+        if let Some(r) = ep.step([0.8, 0.0, 0.0], 0.02) {
+            break r;
+        }
+    };
+    assert!(rec.success, "{rec:?}");
+    assert_eq!(rec.collisions, 0);
+    // Standing still: failure at the time limit.
+    let mut ep = Episode::new(&s, 1);
+    let fail = loop {
+        if let Some(r) = ep.step([0.0; 3], 0.02) {
+            break r;
+        }
+    };
+    assert!(!fail.success && (fail.time_s - 20.0).abs() < 0.03);
+    let (sr, spl, cr) = metrics(&[rec, fail]);
+    assert_eq!(sr, 0.5);
+    assert!(spl > 0.45 && spl <= 0.5, "{spl}");
+    assert_eq!(cr, 0.0);
+}
