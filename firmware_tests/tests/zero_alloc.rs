@@ -102,9 +102,7 @@ fn ten_thousand_loop_steps_with_recorder_allocate_nothing() {
     let mut active = 0;
     for t in 0..10_000u64 {
         let now = 1_000_000_000 + t * 20_000_000;
-        inputs.state.as_mut().unwrap().stamp_ns = now;
-        inputs.goal.as_mut().unwrap().stamp_ns = now;
-        inputs.map.as_mut().unwrap().stamp_ns = now;
+        inputs.restamp(now);
         // Exercise Fault and reset too: e-stop for one step, then hold
         // reset (honoured once the command has ramped to rest).
         let phase = t % 2500;

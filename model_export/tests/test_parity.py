@@ -51,25 +51,14 @@ def golden_file(tmp_path_factory, seeded_checkpoint, paper_config_path):
     return out
 
 
+def convert(checkpoint, config, out, *options):
+    """Runs `dreamflow-export convert` and requires success."""
+    assert cli.main(["convert", str(checkpoint), "--config", str(config), "--out", str(out), *options]) == 0
+
+
 def rust_stages(tmp_path, dreamflow_bin, seeded_checkpoint, paper_config_path, golden_file, dtype, kernels=None):
     dfw_path = tmp_path / f"model-{dtype}.dfw"
-    assert (
-        cli.main(
-            [
-                "convert",
-                str(seeded_checkpoint),
-                "--config",
-                str(paper_config_path),
-                "--out",
-                str(dfw_path),
-                "--dtype",
-                dtype,
-                "--calibration-samples",
-                "64",
-            ]
-        )
-        == 0
-    )
+    convert(seeded_checkpoint, paper_config_path, dfw_path, "--dtype", dtype, "--calibration-samples", "64")
     out = tmp_path / f"rust-{dtype}-{kernels}.safetensors"
     cmd = [dreamflow_bin, "stages", dfw_path, golden_file, "--out", out]
     if kernels:
@@ -181,24 +170,8 @@ def test_onnx_runtime_is_a_second_oracle(tmp_path, dreamflow_bin, seeded_checkpo
 def test_quantization_report(tmp_path, seeded_checkpoint, paper_config_path, capsys):
     out = tmp_path / "m.dfw"
     rep = tmp_path / "r.json"
-    assert (
-        cli.main(
-            [
-                "convert",
-                str(seeded_checkpoint),
-                "--config",
-                str(paper_config_path),
-                "--out",
-                str(out),
-                "--dtype",
-                "int8",
-                "--layer-dtype",
-                "cfm.0=f16",
-                "--report",
-                str(rep),
-            ]
-        )
-        == 0
+    convert(
+        seeded_checkpoint, paper_config_path, out, "--dtype", "int8", "--layer-dtype", "cfm.0=f16", "--report", str(rep)
     )
     text = capsys.readouterr().out
     print(text)

@@ -83,3 +83,19 @@ pub struct StepInputs {
     /// Operator commands.
     pub operator: Operator,
 }
+
+impl StepInputs {
+    /// Sets the receive stamp of every message present to `now_ns` (what a
+    /// driver does when messages arrive within the step).
+    pub fn restamp(&mut self, now_ns: u64) {
+        if let Some(s) = self.state.as_mut() {
+            s.stamp_ns = now_ns;
+        }
+        if let Some(g) = self.goal.as_mut() {
+            g.stamp_ns = now_ns;
+        }
+        if let Some(m) = self.map.as_mut() {
+            m.stamp_ns = now_ns;
+        }
+    }
+}

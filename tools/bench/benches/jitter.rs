@@ -67,9 +67,7 @@ fn run(seconds: u64, spin_us: u32, cfg: &Config, file: &WeightFile<'_>) -> LoopS
         ticks,
         &mut stats,
         |_, deadline, _| {
-            inputs.state.as_mut().unwrap().stamp_ns = deadline;
-            inputs.goal.as_mut().unwrap().stamp_ns = deadline;
-            inputs.map.as_mut().unwrap().stamp_ns = deadline;
+            inputs.restamp(deadline);
             std::hint::black_box(ctl.step(deadline, &inputs));
             true
         },

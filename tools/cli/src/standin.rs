@@ -113,7 +113,7 @@ pub fn run_loop(
                 position: [4.0, 0.5],
                 id: 1,
             });
-            inputs.map.as_mut().expect("map").stamp_ns = deadline;
+            inputs.restamp(deadline);
             let out = ctl.step(deadline, &inputs);
             let compute = (monotonic_ns() - t0) as u32;
             rec.push(

@@ -129,29 +129,6 @@ impl Sensor {
         }
     }
 
-    /// Whether the terrain at world point `(x, y)` is visible from the
-    /// sensor above `pose`: the ray is marched in steps of half a world
-    /// cell and must stay above the terrain (with 1 cm of slack).
-    pub fn visible(&self, world: &World, pose: &Pose, x: f32, y: f32) -> bool {
-        let target = world.height(x, y);
-        let target_cell = world.cell(x, y);
-        let (dx, dy) = (x - pose.x, y - pose.y);
-        let dist = (dx * dx + dy * dy).sqrt();
-        let n = (dist / (world.resolution * 0.5)).floor() as usize;
-        for k in 1..n {
-            let t = k as f32 / n as f32;
-            let ray = self.height + t * (target - self.height);
-            let (px, py) = (pose.x + t * dx, pose.y + t * dy);
-            // The target cell's own terrain does not hide it: a raised cell
-            // is seen by its face (elevation mapping keeps the top of the
-            // returns).
-            if world.cell(px, py) != target_cell && world.height(px, py) > ray + 0.01 {
-                return false;
-            }
-        }
-        true
-    }
-
     /// Fills `out` (`spec.cells()`) with the map around `pose`; with
     /// `occlusion`, hidden cells are NaN and visible ones noisy.
     ///

@@ -355,11 +355,11 @@ pub fn count_nonfinite(v: &[f32]) -> u32 {
 }
 
 /// Error bound of a float kernel against [`reference`]: both compute the
-/// same sum in different orders, so `|y - y_ref| <= 2 * cols * eps *
-/// sum_i |w_i x_i| + tiny`, eps = 2^-24 (the standard bound for recursive
-/// summation, doubled for the two orders).
-pub fn float_tolerance(cols: usize, abs_dot: f32) -> f32 {
-    2.0 * cols as f32 * f32::EPSILON * 0.5 * abs_dot + 1e-30
+/// same sum in different orders, so `|y - y_ref| <= cols * eps *
+/// sum_i |w_i x_i| + eps * |b|` (the standard bound for recursive
+/// summation, twice over, plus the bias addition), eps = 2^-23.
+pub fn float_tolerance(cols: usize, abs_dot: f32, bias: f32) -> f32 {
+    cols as f32 * f32::EPSILON * abs_dot + f32::EPSILON * bias.abs() + 1e-30
 }
 
 #[cfg(test)]

@@ -78,7 +78,7 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
     let slow = run(KernelPath::Reference, &w32, p);
     for j in 0..p.rows {
         let abs_dot: f32 = (0..p.cols).map(|i| (w32.get(j, i) * p.x[i]).abs()).sum();
-        let tol = p.cols as f32 * f32::EPSILON * abs_dot + f32::EPSILON * p.b[j].abs() + 1e-30;
+        let tol = float_tolerance(p.cols, abs_dot, p.b[j]);
         assert!(
             (fast[j] - slow[j]).abs() <= tol,
             "{path:?} f32 row {j}: {} vs {} (tol {tol})",
@@ -93,7 +93,7 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
     let slow = run(KernelPath::Reference, &w16, p);
     for j in 0..p.rows {
         let abs_dot: f32 = (0..p.cols).map(|i| (w16.get(j, i) * p.x[i]).abs()).sum();
-        let tol = p.cols as f32 * f32::EPSILON * abs_dot + f32::EPSILON * p.b[j].abs() + 1e-30;
+        let tol = float_tolerance(p.cols, abs_dot, p.b[j]);
         assert!((fast[j] - slow[j]).abs() <= tol, "{path:?} f16 row {j}");
     }
     // int8
