@@ -54,8 +54,13 @@ fn main() {
             ];
         }
         robot.step(&w, cmd, 0.02);
-        sensor.scan(&w, &robot.pose, &MapSpec::LOCAL, true, &mut local);
-        sensor.scan(&w, &robot.pose, &MapSpec::EXTENDED, false, &mut ext);
+        sensor.observe(
+            &w,
+            &robot.pose,
+            (&MapSpec::LOCAL, &MapSpec::EXTENDED),
+            &mut local,
+            &mut ext,
+        );
         std::hint::black_box((&local, &ext));
     }
     let dt = t0.elapsed().as_secs_f64();
