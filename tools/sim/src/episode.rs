@@ -27,9 +27,10 @@ pub struct EpisodeRecord {
 }
 
 /// A running episode.
-pub struct Episode<'s> {
+#[derive(Clone, Debug)]
+pub struct Episode {
     /// The scenario.
-    pub scenario: &'s Scenario,
+    pub scenario: Scenario,
     /// The robot.
     pub robot: Robot,
     time_s: f32,
@@ -37,12 +38,12 @@ pub struct Episode<'s> {
     done: Option<EpisodeRecord>,
 }
 
-impl<'s> Episode<'s> {
+impl Episode {
     /// Starts at the scenario's start.
-    pub fn new(scenario: &'s Scenario, seed: u64) -> Self {
+    pub fn new(scenario: Scenario, seed: u64) -> Self {
         Self {
-            scenario,
             robot: Robot::new(scenario.start, TrackingModel::default(), seed),
+            scenario,
             time_s: 0.0,
             path: 0.0,
             done: None,
@@ -53,6 +54,11 @@ impl<'s> Episode<'s> {
     pub fn goal_distance(&self) -> f32 {
         let g = self.scenario.goal;
         (g[0] - self.robot.pose.x).hypot(g[1] - self.robot.pose.y)
+    }
+
+    /// Time since the start (s).
+    pub fn time_s(&self) -> f32 {
+        self.time_s
     }
 
     /// One step; returns the record once the episode ended.

@@ -10,7 +10,9 @@
 //!
 //! Same seed, same bits: every random draw comes from a seeded SplitMix64.
 
+pub mod batch;
 pub mod episode;
+pub mod map_file;
 pub mod planner;
 pub mod robot;
 pub mod scenario;

@@ -60,6 +60,20 @@ pub fn shortest_path(
     from: [f32; 2],
     to: [f32; 2],
 ) -> Option<f32> {
+    plan(world, model, from, to).map(|p| p.length)
+}
+
+/// A shortest path on the grid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan {
+    /// Length (m), in the grid's metric (1 or sqrt 2 cells per step).
+    pub length: f32,
+    /// Cell centres from the start's cell to the goal's cell (world, m).
+    pub waypoints: Vec<[f32; 2]>,
+}
+
+/// The shortest inflated-free path between two world points, or None.
+pub fn plan(world: &World, model: &TrackingModel, from: [f32; 2], to: [f32; 2]) -> Option<Plan> {
     let free = free_mask(world, model);
     let (s, g) = (world.cell(from[0], from[1])?, world.cell(to[0], to[1])?);
     let cols = world.cols;
@@ -68,13 +82,31 @@ pub fn shortest_path(
         return None;
     }
     let mut dist = vec![u64::MAX; free.len()];
+    let mut came_from = vec![usize::MAX; free.len()];
     let mut heap = BinaryHeap::new();
     // Integer costs: 1000 per straight step, 1414 per diagonal one.
     dist[idx(s)] = 0;
     heap.push(Reverse((0u64, idx(s))));
     while let Some(Reverse((d, i))) = heap.pop() {
         if i == idx(g) {
-            return Some(d as f32 / 1000.0 * world.resolution);
+            let mut waypoints = Vec::new();
+            let mut k = i;
+            loop {
+                let (r, c) = (k / cols, k % cols);
+                waypoints.push([
+                    world.origin[0] + (c as f32 + 0.5) * world.resolution,
+                    world.origin[1] + (r as f32 + 0.5) * world.resolution,
+                ]);
+                if k == idx(s) {
+                    break;
+                }
+                k = came_from[k];
+            }
+            waypoints.reverse();
+            return Some(Plan {
+                length: d as f32 / 1000.0 * world.resolution,
+                waypoints,
+            });
         }
         if d > dist[i] {
             continue;
@@ -102,6 +134,7 @@ pub fn shortest_path(
                     && free[rr as usize * cols + c as usize]);
             if free[j] && side_free && d + w < dist[j] {
                 dist[j] = d + w;
+                came_from[j] = i;
                 heap.push(Reverse((d + w, j)));
             }
         }
@@ -120,8 +153,22 @@ mod tests {
         let l = shortest_path(&w, &m, [1.05, 4.05], [7.05, 4.05]).unwrap();
         assert!((l - 6.0).abs() < 1e-3, "{l}");
         w.set_box([3.9, 1.0], [4.1, 8.0], 1.0); // wall with a gap at y < 1
-        let l = shortest_path(&w, &m, [1.05, 4.05], [7.05, 4.05]).unwrap();
-        assert!(l > 8.0, "detour {l}");
+        let p = plan(&w, &m, [1.05, 4.05], [7.05, 4.05]).unwrap();
+        assert!(p.length > 8.0, "detour {}", p.length);
+        // The waypoints are 8-connected, free and add up to the length.
+        let free = free_mask(&w, &m);
+        let mut sum = 0.0;
+        for pair in p.waypoints.windows(2) {
+            let d = (pair[1][0] - pair[0][0]).hypot(pair[1][1] - pair[0][1]);
+            assert!(d < 0.15, "steps are one cell");
+            sum += d;
+        }
+        for q in &p.waypoints {
+            let (r, c) = w.cell(q[0], q[1]).unwrap();
+            assert!(free[r * w.cols + c]);
+        }
+        assert!((sum - p.length).abs() < 1e-2, "{sum} vs {}", p.length);
+        assert!(p.waypoints.iter().any(|q| q[1] < 1.0), "through the gap");
         w.set_box([3.9, 0.0], [4.1, 1.0], 1.0); // closed
         assert_eq!(shortest_path(&w, &m, [1.05, 4.05], [7.05, 4.05]), None);
     }

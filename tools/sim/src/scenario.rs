@@ -4,6 +4,7 @@
 //! an out-of-distribution set with pits. Every generated scenario comes with
 //! a start and a goal that the planner connects.
 
+use crate::map_file::{self, MapFileError, MapMeta};
 use crate::planner::shortest_path;
 use crate::robot::{Pose, TrackingModel};
 use crate::world::World;
@@ -35,9 +36,52 @@ fn finish(name: &str, world: World, start: Pose, goal: [f32; 2]) -> Option<Scena
     })
 }
 
+/// A free start pose and a goal at least `min_distance` apart, connected by
+/// the planner; None when 200 draws found none.
+pub fn sample_start_goal(
+    world: &World,
+    rng: &mut SplitMix64,
+    min_distance: f32,
+) -> Option<(Pose, [f32; 2])> {
+    let model = TrackingModel::default();
+    let margin = 0.6f32;
+    let (lo, hi) = (world.origin, world.extent());
+    if hi[0] - lo[0] <= 2.0 * margin || hi[1] - lo[1] <= 2.0 * margin {
+        return None;
+    }
+    let free = crate::planner::free_mask(world, &model);
+    let is_free = |x: f32, y: f32| {
+        world
+            .cell(x, y)
+            .is_some_and(|(r, c)| free[r * world.cols + c])
+    };
+    for _ in 0..200 {
+        let start = Pose {
+            x: rng.uniform(lo[0] + margin, hi[0] - margin),
+            y: rng.uniform(lo[1] + margin, hi[1] - margin),
+            yaw: rng.uniform(-std::f32::consts::PI, std::f32::consts::PI),
+        };
+        let goal = [
+            rng.uniform(lo[0] + margin, hi[0] - margin),
+            rng.uniform(lo[1] + margin, hi[1] - margin),
+        ];
+        if (goal[0] - start.x).hypot(goal[1] - start.y) < min_distance
+            || !is_free(start.x, start.y)
+            || !is_free(goal[0], goal[1])
+            || crate::robot::Robot::collides(world, &model, &start)
+        {
+            continue;
+        }
+        if shortest_path(world, &model, [start.x, start.y], goal).is_some() {
+            return Some((start, goal));
+        }
+    }
+    None
+}
+
 /// A training world: `density` boxes per square metre (curriculum: 0.05 to
 /// 0.5), sizes 0.2-1.0 m, heights 0.3-1.0 m; start and goal at least 3 m
-/// apart, both free, connected (resampled until they are).
+/// apart, both free, connected (the world is redrawn until they are).
 pub fn training(seed: u64, density: f32) -> Scenario {
     let mut rng = SplitMix64::new(seed);
     loop {
@@ -52,28 +96,95 @@ pub fn training(seed: u64, density: f32) -> Scenario {
                 rng.uniform(0.3, 1.0),
             );
         }
-        for _ in 0..50 {
-            let start = Pose {
-                x: rng.uniform(0.6, 7.4),
-                y: rng.uniform(0.6, 7.4),
-                yaw: rng.uniform(-std::f32::consts::PI, std::f32::consts::PI),
-            };
-            let goal = [rng.uniform(0.6, 7.4), rng.uniform(0.6, 7.4)];
-            if (goal[0] - start.x).hypot(goal[1] - start.y) < 3.0
-                || crate::robot::Robot::collides(&w, &TrackingModel::default(), &start)
-            {
-                continue;
-            }
-            if let Some(s) = finish(
-                &format!("training-{seed}-d{density}"),
-                w.clone(),
-                start,
-                goal,
-            ) {
+        if let Some((start, goal)) = sample_start_goal(&w, &mut rng, 3.0) {
+            if let Some(s) = finish(&format!("training-{seed}-d{density}"), w, start, goal) {
                 return s;
             }
         }
     }
+}
+
+/// A scenario from a file (`map_file`): the YAML's start and goal, or,
+/// when it has none, a start and goal sampled from `seed` at least 3 m
+/// apart (2 m, then 1 m, in worlds too small for that). Refused when the given start is outside
+/// or in collision, the goal is outside, or the planner finds no path.
+pub fn from_file(path: &std::path::Path, seed: u64) -> Result<Scenario, MapFileError> {
+    let (meta, world) = map_file::load(path)?;
+    let name = meta.name.clone().unwrap_or_else(|| {
+        path.file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "scenario".into())
+    });
+    let model = TrackingModel::default();
+    let (start, goal) = match (meta.start, meta.goal) {
+        (Some([x, y, yaw]), Some(goal)) => {
+            let start = Pose { x, y, yaw };
+            if world.cell(x, y).is_none() || world.cell(goal[0], goal[1]).is_none() {
+                return Err(MapFileError::Placement(format!(
+                    "start ({x}, {y}) or goal ({}, {}) is outside the world",
+                    goal[0], goal[1]
+                )));
+            }
+            if crate::robot::Robot::collides(&world, &model, &start) {
+                return Err(MapFileError::Placement(format!(
+                    "the footprint at the start ({x}, {y}, yaw {yaw}) overlaps an obstacle"
+                )));
+            }
+            (start, goal)
+        }
+        _ => {
+            let mut rng = SplitMix64::new(seed);
+            [3.0, 2.0, 1.0]
+                .into_iter()
+                .find_map(|d| sample_start_goal(&world, &mut rng, d))
+                .ok_or_else(|| {
+                    MapFileError::Placement("no connected free start and goal found".into())
+                })?
+        }
+    };
+    finish(&name, world, start, goal).ok_or_else(|| {
+        MapFileError::Placement(format!(
+            "the planner finds no path from ({}, {}) to ({}, {})",
+            start.x, start.y, goal[0], goal[1]
+        ))
+    })
+}
+
+/// Writes `scenario` as a scenario file (YAML at `path`, PNG beside it),
+/// start and goal included.
+pub fn to_file(scenario: &Scenario, path: &std::path::Path) -> Result<(), MapFileError> {
+    let meta = MapMeta {
+        image: String::new(),
+        resolution: scenario.world.resolution,
+        origin: scenario.world.origin,
+        height_scale: 1.0,
+        height_offset: 0.0,
+        negate: false,
+        name: Some(scenario.name.clone()),
+        start: Some([scenario.start.x, scenario.start.y, scenario.start.yaw]),
+        goal: Some(scenario.goal),
+    };
+    map_file::save(path, &scenario.world, meta)
+}
+
+/// The named scenarios: `hallway`, `maze-easy`, `maze-hard`,
+/// `training-<density>` and `pits-<density>` (seeded by `seed`).
+pub fn by_name(name: &str, seed: u64) -> Option<Scenario> {
+    let density = |prefix: &str| name.strip_prefix(prefix)?.parse::<f32>().ok();
+    Some(match name {
+        "hallway" => hallway(),
+        "maze-easy" => maze_easy(),
+        "maze-hard" => maze_hard(),
+        _ => {
+            if let Some(d) = density("training-") {
+                training(seed, d)
+            } else if let Some(d) = density("pits-") {
+                pits(seed, d)
+            } else {
+                return None;
+            }
+        }
+    })
 }
 
 /// Hallway: an 8 m passage 0.5 m wide (the robot is 0.31 m wide) between

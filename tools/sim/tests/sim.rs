@@ -209,7 +209,7 @@ fn episode_metrics() {
     use dreamflow_sim::scenario::hallway;
     let s = hallway();
     // Drive straight down the hallway: success, SPL close to 1, no collision.
-    let mut ep = Episode::new(&s, 1);
+    let mut ep = Episode::new(s.clone(), 1);
     let rec = loop {
         if let Some(r) = ep.step([0.8, 0.0, 0.0], 0.02) {
             break r;
@@ -218,7 +218,7 @@ fn episode_metrics() {
     assert!(rec.success, "{rec:?}");
     assert_eq!(rec.collisions, 0);
     // Standing still: failure at the time limit.
-    let mut ep = Episode::new(&s, 1);
+    let mut ep = Episode::new(s.clone(), 1);
     let fail = loop {
         if let Some(r) = ep.step([0.0; 3], 0.02) {
             break r;

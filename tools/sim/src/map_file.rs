@@ -1,0 +1,637 @@
+//! Scenario files: a height image plus a YAML file, in the style of ROS
+//! map_server, so anyone can add a map. The format is specified in
+//! `docs/simulator.md` ("Scenario files"); in short:
+//!
+//! ```yaml
+//! image: maze.png            # relative to this file; PNG (8/16-bit) or PGM (P5)
+//! resolution: 0.1            # m per pixel
+//! origin: [0.0, 0.0, 0.0]    # world x, y (m) of the lower-left pixel's corner; yaw must be 0
+//! height_scale: 1.0          # m between pixel value 0 and the full-scale value (255 or 65535)
+//! height_offset: 0.0         # height (m) of pixel value 0
+//! negate: 0                  # 1: read value v as full-scale - v (a ROS occupancy image)
+//! name: maze-easy            # optional; default: the file's stem
+//! start: [1.0, 1.0, 1.5708]  # optional x, y (m), yaw (rad); both start and goal or neither
+//! goal: [1.0, 5.5]           # optional x, y (m)
+//! ```
+//!
+//! Decoding never panics on bad bytes: every failure is a [`MapFileError`]
+//! (fuzzed by `tools/sim/fuzz`).
+
+use crate::world::World;
+use serde::Deserialize;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// Largest accepted image side (pixels): bounds the memory a file can ask for.
+pub const MAX_SIDE: u32 = 4096;
+
+/// Everything that can be wrong with a scenario file.
+#[derive(Debug)]
+pub enum MapFileError {
+    /// A file could not be read or written.
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The YAML does not parse or has unknown, missing or mistyped keys.
+    Yaml(String),
+    /// A key has a value outside its domain.
+    Field {
+        /// The key.
+        key: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The image is not a supported PNG or PGM.
+    Image(ImageError),
+    /// Start or goal is unusable (outside, in an obstacle, or unconnected).
+    Placement(String),
+}
+
+/// Why an image was refused.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ImageError {
+    /// Neither the PNG signature nor `P5`.
+    UnknownFormat,
+    /// The PNG decoder's error.
+    Png(String),
+    /// A PNG colour type or bit depth other than 8/16-bit gray, gray+alpha,
+    /// RGB or RGBA.
+    UnsupportedPng(String),
+    /// A malformed PGM header or too few pixel bytes.
+    Pgm(String),
+    /// Zero width or height.
+    Empty,
+    /// Wider or higher than [`MAX_SIDE`].
+    TooLarge {
+        /// Width (pixels).
+        width: u32,
+        /// Height (pixels).
+        height: u32,
+    },
+}
+
+impl fmt::Display for MapFileError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Io { path, source } => write!(f, "{}: {source}", path.display()),
+            Self::Yaml(e) => write!(f, "scenario YAML: {e}"),
+            Self::Field { key, reason } => write!(f, "scenario YAML key '{key}': {reason}"),
+            Self::Image(e) => write!(f, "scenario image: {e}"),
+            Self::Placement(e) => write!(f, "scenario start/goal: {e}"),
+        }
+    }
+}
+
+impl fmt::Display for ImageError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::UnknownFormat => write!(f, "not a PNG or binary PGM (P5) file"),
+            Self::Png(e) => write!(f, "PNG: {e}"),
+            Self::UnsupportedPng(e) => write!(f, "unsupported PNG: {e}"),
+            Self::Pgm(e) => write!(f, "PGM: {e}"),
+            Self::Empty => write!(f, "the image has no pixels"),
+            Self::TooLarge { width, height } => {
+                write!(f, "{width} x {height} pixels exceeds {MAX_SIDE} per side")
+            }
+        }
+    }
+}
+
+impl std::error::Error for MapFileError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            Self::Io { source, .. } => Some(source),
+            _ => None,
+        }
+    }
+}
+
+impl std::error::Error for ImageError {}
+
+impl From<ImageError> for MapFileError {
+    fn from(e: ImageError) -> Self {
+        Self::Image(e)
+    }
+}
+
+/// The YAML half of a scenario file, checked.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MapMeta {
+    /// Image path as written (relative to the YAML file).
+    pub image: String,
+    /// Metres per pixel.
+    pub resolution: f32,
+    /// World position of the lower-left pixel's corner (m).
+    pub origin: [f32; 2],
+    /// Metres between value 0 and full scale.
+    pub height_scale: f32,
+    /// Height of value 0 (m).
+    pub height_offset: f32,
+    /// Read values as full scale minus value.
+    pub negate: bool,
+    /// Scenario name, if given.
+    pub name: Option<String>,
+    /// Start pose `(x, y, yaw)`, if given.
+    pub start: Option<[f32; 3]>,
+    /// Goal `(x, y)`, if given.
+    pub goal: Option<[f32; 2]>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMeta {
+    image: String,
+    resolution: f64,
+    origin: Vec<f64>,
+    height_scale: f64,
+    #[serde(default)]
+    height_offset: f64,
+    #[serde(default)]
+    negate: u8,
+    #[serde(default)]
+    name: Option<String>,
+    #[serde(default)]
+    start: Option<Vec<f64>>,
+    #[serde(default)]
+    goal: Option<Vec<f64>>,
+    // Keys of ROS occupancy maps, accepted and ignored: heights come from
+    // height_scale and height_offset.
+    #[serde(default)]
+    #[allow(dead_code)]
+    occupied_thresh: Option<f64>,
+    #[serde(default)]
+    #[allow(dead_code)]
+    free_thresh: Option<f64>,
+    #[serde(default)]
+    #[allow(dead_code)]
+    mode: Option<String>,
+}
+
+fn finite(key: &'static str, v: f64) -> Result<f32, MapFileError> {
+    let f = v as f32;
+    if f.is_finite() {
+        Ok(f)
+    } else {
+        Err(MapFileError::Field {
+            key,
+            reason: format!("{v} is not a finite f32"),
+        })
+    }
+}
+
+fn vector<const N: usize>(key: &'static str, v: &[f64]) -> Result<[f32; N], MapFileError> {
+    if v.len() != N {
+        return Err(MapFileError::Field {
+            key,
+            reason: format!("expected {N} numbers, found {}", v.len()),
+        });
+    }
+    let mut out = [0f32; N];
+    for (o, &x) in out.iter_mut().zip(v) {
+        *o = finite(key, x)?;
+    }
+    Ok(out)
+}
+
+impl MapMeta {
+    /// Parses and checks the YAML text.
+    pub fn from_yaml(text: &str) -> Result<Self, MapFileError> {
+        let raw: RawMeta =
+            serde_yaml_ng::from_str(text).map_err(|e| MapFileError::Yaml(e.to_string()))?;
+        let resolution = finite("resolution", raw.resolution)?;
+        if !(0.005..=10.0).contains(&resolution) {
+            return Err(MapFileError::Field {
+                key: "resolution",
+                reason: format!("{resolution} m is outside 0.005..=10"),
+            });
+        }
+        let origin: [f32; 3] = vector("origin", &raw.origin)?;
+        if origin[2] != 0.0 {
+            return Err(MapFileError::Field {
+                key: "origin",
+                reason: "the yaw must be 0: worlds are axis-aligned".into(),
+            });
+        }
+        if raw.negate > 1 {
+            return Err(MapFileError::Field {
+                key: "negate",
+                reason: format!("{} is not 0 or 1", raw.negate),
+            });
+        }
+        let start = raw
+            .start
+            .as_deref()
+            .map(|v| vector("start", v))
+            .transpose()?;
+        let goal = raw.goal.as_deref().map(|v| vector("goal", v)).transpose()?;
+        if start.is_some() != goal.is_some() {
+            return Err(MapFileError::Field {
+                key: if start.is_some() { "goal" } else { "start" },
+                reason: "give both start and goal, or neither".into(),
+            });
+        }
+        if raw.image.is_empty() {
+            return Err(MapFileError::Field {
+                key: "image",
+                reason: "empty path".into(),
+            });
+        }
+        Ok(Self {
+            image: raw.image,
+            resolution,
+            origin: [origin[0], origin[1]],
+            height_scale: finite("height_scale", raw.height_scale)?,
+            height_offset: finite("height_offset", raw.height_offset)?,
+            negate: raw.negate == 1,
+            name: raw.name,
+            start,
+            goal,
+        })
+    }
+
+    /// The YAML text of these fields (what [`Self::from_yaml`] reads back).
+    pub fn to_yaml(&self) -> String {
+        let mut s = format!(
+            "image: {}\nresolution: {}\norigin: [{}, {}, 0.0]\nheight_scale: {}\nheight_offset: {}\nnegate: {}\n",
+            self.image,
+            self.resolution,
+            self.origin[0],
+            self.origin[1],
+            self.height_scale,
+            self.height_offset,
+            self.negate as u8
+        );
+        if let Some(n) = &self.name {
+            s += &format!("name: {n}\n");
+        }
+        if let (Some(st), Some(g)) = (self.start, self.goal) {
+            s += &format!(
+                "start: [{}, {}, {}]\ngoal: [{}, {}]\n",
+                st[0], st[1], st[2], g[0], g[1]
+            );
+        }
+        s
+    }
+}
+
+/// A decoded single-channel image, row 0 at the top (as stored).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GrayImage {
+    /// Width (pixels).
+    pub width: u32,
+    /// Height (pixels).
+    pub height: u32,
+    /// Full-scale value: 255 or 65535.
+    pub full_scale: u16,
+    /// `height` rows of `width` values.
+    pub pixels: Vec<u16>,
+}
+
+fn check_size(width: u32, height: u32) -> Result<(), ImageError> {
+    if width == 0 || height == 0 {
+        return Err(ImageError::Empty);
+    }
+    if width > MAX_SIDE || height > MAX_SIDE {
+        return Err(ImageError::TooLarge { width, height });
+    }
+    Ok(())
+}
+
+/// Decodes a PNG (8/16-bit gray, gray+alpha, RGB or RGBA; colour is
+/// averaged over the channels, alpha ignored) or a binary PGM (`P5`,
+/// maxval up to 65535) image.
+pub fn decode_image(bytes: &[u8]) -> Result<GrayImage, ImageError> {
+    if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+        decode_png(bytes)
+    } else if bytes.starts_with(b"P5") {
+        decode_pgm(bytes)
+    } else {
+        Err(ImageError::UnknownFormat)
+    }
+}
+
+fn decode_png(bytes: &[u8]) -> Result<GrayImage, ImageError> {
+    use png::{BitDepth, ColorType};
+    let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+    // Palette images and bit depths below 8 become 8-bit; 16 stays 16.
+    decoder.set_transformations(png::Transformations::EXPAND);
+    let mut reader = decoder
+        .read_info()
+        .map_err(|e| ImageError::Png(e.to_string()))?;
+    let (width, height) = (reader.info().width, reader.info().height);
+    check_size(width, height)?;
+    let (color, depth) = reader.output_color_type();
+    let channels = match color {
+        ColorType::Grayscale => 1,
+        ColorType::GrayscaleAlpha => 2,
+        ColorType::Rgb => 3,
+        ColorType::Rgba => 4,
+        ColorType::Indexed => {
+            return Err(ImageError::UnsupportedPng("indexed colour".into()));
+        }
+    };
+    let wide = match depth {
+        BitDepth::Eight => false,
+        BitDepth::Sixteen => true,
+        d => return Err(ImageError::UnsupportedPng(format!("bit depth {d:?}"))),
+    };
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| ImageError::Png("image too large".into()))?;
+    let mut buf = vec![0u8; size];
+    let frame = reader
+        .next_frame(&mut buf)
+        .map_err(|e| ImageError::Png(e.to_string()))?;
+    let line = frame.line_size;
+    let bytes_per = if wide { 2 } else { 1 };
+    let mut pixels = Vec::with_capacity(width as usize * height as usize);
+    for row in buf.chunks_exact(line).take(height as usize) {
+        for px in row.chunks_exact(channels * bytes_per).take(width as usize) {
+            let value = |k: usize| -> u32 {
+                if wide {
+                    u16::from_be_bytes([px[2 * k], px[2 * k + 1]]) as u32
+                } else {
+                    px[k] as u32
+                }
+            };
+            let colour = if channels >= 3 { 3 } else { 1 };
+            let sum: u32 = (0..colour).map(value).sum();
+            pixels.push(((sum + colour as u32 / 2) / colour as u32) as u16);
+        }
+    }
+    Ok(GrayImage {
+        width,
+        height,
+        full_scale: if wide { u16::MAX } else { 255 },
+        pixels,
+    })
+}
+
+fn decode_pgm(bytes: &[u8]) -> Result<GrayImage, ImageError> {
+    // Header: "P5", whitespace, width, height, maxval (comments from '#'
+    // to the end of the line), then exactly one whitespace byte.
+    let mut pos = 2;
+    let mut fields = [0u32; 3];
+    for field in &mut fields {
+        loop {
+            match bytes.get(pos) {
+                Some(b) if b.is_ascii_whitespace() => pos += 1,
+                Some(b'#') => {
+                    while bytes.get(pos).is_some_and(|&b| b != b'\n') {
+                        pos += 1;
+                    }
+                }
+                _ => break,
+            }
+        }
+        let start = pos;
+        while bytes.get(pos).is_some_and(u8::is_ascii_digit) {
+            pos += 1;
+        }
+        let digits = std::str::from_utf8(&bytes[start..pos]).expect("ASCII digits");
+        *field = digits
+            .parse()
+            .map_err(|_| ImageError::Pgm(format!("bad header number at byte {start}")))?;
+    }
+    if !bytes.get(pos).is_some_and(u8::is_ascii_whitespace) {
+        return Err(ImageError::Pgm("no whitespace after the header".into()));
+    }
+    pos += 1;
+    let [width, height, maxval] = fields;
+    check_size(width, height)?;
+    if maxval == 0 || maxval > 65535 {
+        return Err(ImageError::Pgm(format!(
+            "maxval {maxval} outside 1..=65535"
+        )));
+    }
+    let bytes_per = if maxval > 255 { 2 } else { 1 };
+    let n = width as usize * height as usize;
+    let data = &bytes[pos..];
+    if data.len() < n * bytes_per {
+        return Err(ImageError::Pgm(format!(
+            "{} pixel bytes, {} needed",
+            data.len(),
+            n * bytes_per
+        )));
+    }
+    let mut pixels = Vec::with_capacity(n);
+    for k in 0..n {
+        let v = if bytes_per == 2 {
+            u16::from_be_bytes([data[2 * k], data[2 * k + 1]]) as u32
+        } else {
+            data[k] as u32
+        };
+        if v > maxval {
+            return Err(ImageError::Pgm(format!(
+                "pixel {k}: {v} exceeds maxval {maxval}"
+            )));
+        }
+        pixels.push(v as u16);
+    }
+    Ok(GrayImage {
+        width,
+        height,
+        full_scale: maxval as u16,
+        pixels,
+    })
+}
+
+/// The world of a checked YAML and its image: pixel `(row, col)` of the
+/// image (row 0 at the top) is world cell `(height - 1 - row, col)`, with
+/// height `offset + scale * v / full_scale` (computed in f64).
+pub fn world_from(meta: &MapMeta, image: &GrayImage) -> World {
+    let (w, h) = (image.width as usize, image.height as usize);
+    let full = image.full_scale as f64;
+    let mut heights = vec![0f32; w * h];
+    for r in 0..h {
+        let src = &image.pixels[(h - 1 - r) * w..(h - r) * w];
+        for (dst, &v) in heights[r * w..(r + 1) * w].iter_mut().zip(src) {
+            let v = if meta.negate {
+                full - v as f64
+            } else {
+                v as f64
+            };
+            *dst = (meta.height_offset as f64 + meta.height_scale as f64 * v / full) as f32;
+        }
+    }
+    World {
+        resolution: meta.resolution,
+        cols: w,
+        rows: h,
+        origin: meta.origin,
+        heights,
+    }
+}
+
+fn read(path: &Path) -> Result<Vec<u8>, MapFileError> {
+    std::fs::read(path).map_err(|source| MapFileError::Io {
+        path: path.into(),
+        source,
+    })
+}
+
+/// Reads a scenario file: the YAML at `path` and the image it names.
+pub fn load(path: &Path) -> Result<(MapMeta, World), MapFileError> {
+    let text = String::from_utf8(read(path)?)
+        .map_err(|_| MapFileError::Yaml("the file is not UTF-8".into()))?;
+    let meta = MapMeta::from_yaml(&text)?;
+    let image_path = path.parent().unwrap_or(Path::new(".")).join(&meta.image);
+    let image = decode_image(&read(&image_path)?)?;
+    let world = world_from(&meta, &image);
+    Ok((meta, world))
+}
+
+/// Writes `world` as a 16-bit gray PNG spanning its height range exactly
+/// (lowest cell value 0, highest 65535; heights within `range / 131070` of
+/// the original) and the YAML beside it; `meta.image` is set to the PNG's
+/// file name, `resolution`, `origin` and the height mapping from the world.
+pub fn save(path: &Path, world: &World, mut meta: MapMeta) -> Result<(), MapFileError> {
+    let lo = world.heights.iter().copied().fold(f32::INFINITY, f32::min);
+    let hi = world
+        .heights
+        .iter()
+        .copied()
+        .fold(f32::NEG_INFINITY, f32::max);
+    let scale = if hi > lo { hi - lo } else { 1.0 };
+    let png_path = path.with_extension("png");
+    meta.image = png_path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .ok_or_else(|| MapFileError::Field {
+            key: "image",
+            reason: format!("{} has no UTF-8 file name", png_path.display()),
+        })?
+        .to_string();
+    meta.resolution = world.resolution;
+    meta.origin = world.origin;
+    meta.height_offset = lo;
+    meta.height_scale = scale;
+    meta.negate = false;
+    let (w, h) = (world.cols, world.rows);
+    let mut data = Vec::with_capacity(w * h * 2);
+    for row in (0..h).rev() {
+        for &z in &world.heights[row * w..(row + 1) * w] {
+            let v = ((z - lo) as f64 / scale as f64 * 65535.0).round() as u16;
+            data.extend_from_slice(&v.to_be_bytes());
+        }
+    }
+    let io = |source| MapFileError::Io {
+        path: png_path.clone(),
+        source,
+    };
+    let file = std::fs::File::create(&png_path).map_err(io)?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w as u32, h as u32);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(png::BitDepth::Sixteen);
+    enc.write_header()
+        .and_then(|mut wr| wr.write_image_data(&data))
+        .map_err(|e| MapFileError::Io {
+            path: png_path.clone(),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+    std::fs::write(path, meta.to_yaml()).map_err(|source| MapFileError::Io {
+        path: path.into(),
+        source,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const YAML: &str = "image: m.png\nresolution: 0.1\norigin: [1.0, -2.0, 0.0]\nheight_scale: 2.0\nheight_offset: -1.0\n";
+
+    #[test]
+    fn yaml_fields_and_errors() {
+        let m = MapMeta::from_yaml(YAML).unwrap();
+        assert_eq!(
+            (m.resolution, m.origin, m.negate),
+            (0.1, [1.0, -2.0], false)
+        );
+        assert_eq!(MapMeta::from_yaml(&m.to_yaml()).unwrap(), m);
+        let bad = |extra: &str, key: &str| {
+            let e = MapMeta::from_yaml(&format!("{YAML}{extra}")).unwrap_err();
+            assert!(e.to_string().contains(key), "{e}");
+        };
+        bad("colour: red\n", "unknown field `colour`");
+        bad("negate: 2\n", "'negate'");
+        bad("start: [1, 2, 0]\n", "'goal'");
+        bad("goal: [1, 2, 3]\nstart: [1, 2, 0]\n", "expected 2 numbers");
+        let e = MapMeta::from_yaml(&YAML.replace("0.0]", "0.5]")).unwrap_err();
+        assert!(e.to_string().contains("yaw must be 0"), "{e}");
+        let e = MapMeta::from_yaml(&YAML.replace("0.1", "-0.1")).unwrap_err();
+        assert!(e.to_string().contains("'resolution'"), "{e}");
+        let e = MapMeta::from_yaml("image: m.png\n").unwrap_err();
+        assert!(e.to_string().contains("missing field"), "{e}");
+        // A ROS occupancy map's extra keys are accepted.
+        let ros = format!("{YAML}occupied_thresh: 0.65\nfree_thresh: 0.196\nmode: trinary\n");
+        assert!(MapMeta::from_yaml(&ros).is_ok());
+    }
+
+    #[test]
+    fn pgm_decodes_and_maps_rows_bottom_up() {
+        let mut pgm = b"P5\n# a comment\n3 2\n255\n".to_vec();
+        pgm.extend_from_slice(&[0, 255, 51, 10, 20, 30]);
+        let img = decode_image(&pgm).unwrap();
+        assert_eq!((img.width, img.height, img.full_scale), (3, 2, 255));
+        let meta = MapMeta::from_yaml(YAML).unwrap();
+        let w = world_from(&meta, &img);
+        // The image's top row is the world's last row (max y).
+        assert_eq!(
+            w.heights[3..6],
+            [-1.0, 1.0, (-1.0f64 + 2.0 * 51.0 / 255.0) as f32]
+        );
+        assert_eq!(w.heights[0], (-1.0 + 2.0 * 10.0 / 255.0f64) as f32);
+        assert_eq!(w.cell(1.05, -1.95), Some((0, 0)));
+        for (bytes, want) in [
+            (&b"P5 3 2 255\n\x00"[..], "pixel bytes"),
+            (b"P5 3 x 255\n", "bad header"),
+            (b"P5 3 2 0\n", "maxval"),
+            (b"P5 3 2 255", "no whitespace"),
+        ] {
+            let e = decode_image(bytes).unwrap_err();
+            assert!(e.to_string().contains(want), "{e}");
+        }
+        assert_eq!(decode_image(b"P5 0 2 255\n"), Err(ImageError::Empty));
+        assert_eq!(
+            decode_image(b"P5 5000 2 255\n"),
+            Err(ImageError::TooLarge {
+                width: 5000,
+                height: 2
+            })
+        );
+        assert_eq!(decode_image(b"GIF89a"), Err(ImageError::UnknownFormat));
+    }
+
+    #[test]
+    fn png_round_trip_within_one_level() {
+        let mut w = World::flat(2.0, 1.0, 0.1);
+        w.origin = [0.5, 0.25];
+        w.set_box([0.2 + 0.5, 0.2 + 0.25], [0.6 + 0.5, 0.5 + 0.25], 0.8);
+        w.set_box([1.2 + 0.5, 0.1 + 0.25], [1.5 + 0.5, 0.4 + 0.25], -0.4);
+        let dir = std::env::temp_dir().join(format!("dfsim-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("t.yaml");
+        let meta = MapMeta::from_yaml(YAML).unwrap();
+        save(&path, &w, meta).unwrap();
+        let (m, back) = load(&path).unwrap();
+        assert_eq!(m.image, "t.png");
+        assert_eq!(
+            (back.cols, back.rows, back.origin),
+            (w.cols, w.rows, w.origin)
+        );
+        for (a, b) in w.heights.iter().zip(&back.heights) {
+            assert!((a - b).abs() <= 1.2 / 131070.0 + 1e-6, "{a} vs {b}");
+        }
+        // Truncated PNG bytes are a typed error, not a panic.
+        let bytes = std::fs::read(dir.join("t.png")).unwrap();
+        assert!(matches!(
+            decode_image(&bytes[..bytes.len() / 2]),
+            Err(ImageError::Png(_))
+        ));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
