@@ -24,6 +24,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
+mod sim;
 mod stages;
 mod standin;
 
@@ -121,6 +122,9 @@ enum Command {
         #[arg(long)]
         weights: Option<PathBuf>,
     },
+    /// The simulator: baseline runs and pictures, scenario files, traces.
+    #[command(subcommand)]
+    Sim(sim::SimCommand),
     /// Load a weight file and run ticks on seeded synthetic inputs.
     Run {
         /// The `.dfw` file.
@@ -195,6 +199,7 @@ fn run(cmd: Command) -> Result<(), String> {
             log,
         } => standin::run_loop(weights.as_deref(), config.as_deref(), seconds, &log),
         Command::Replay { log, weights } => standin::replay(&log, weights.as_deref()),
+        Command::Sim(cmd) => sim::run(cmd),
         Command::Stages {
             file,
             inputs,

@@ -12,11 +12,14 @@
 
 pub mod batch;
 pub mod episode;
+pub mod follower;
+pub mod grid_map;
 pub mod map_file;
 pub mod planner;
 pub mod robot;
 pub mod scenario;
 pub mod sensing;
+pub mod topview;
 pub mod world;
 
 pub use robot::{Pose, Robot, TrackingModel};

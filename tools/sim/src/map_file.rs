@@ -255,7 +255,7 @@ impl MapMeta {
     /// The YAML text of these fields (what [`Self::from_yaml`] reads back).
     pub fn to_yaml(&self) -> String {
         let mut s = format!(
-            "image: {}\nresolution: {}\norigin: [{}, {}, 0.0]\nheight_scale: {}\nheight_offset: {}\nnegate: {}\n",
+            "# DreamFlow scenario file (docs/simulator.md, \"Scenario files\")\nimage: {}\nresolution: {}\norigin: [{}, {}, 0.0]\nheight_scale: {}\nheight_offset: {}\nnegate: {}\n",
             self.image,
             self.resolution,
             self.origin[0],

@@ -209,16 +209,19 @@ pub fn hallway() -> Scenario {
 fn maze() -> World {
     let mut w = World::flat(8.0, 8.0, 0.1);
     let wall = |w: &mut World, a: [f32; 2], b: [f32; 2]| w.set_box(a, b, 1.0);
-    // Outer ring of walls with an opening at the start side.
+    // Outer ring of walls.
     wall(&mut w, [0.0, 0.0], [8.0, 0.15]);
     wall(&mut w, [0.0, 7.85], [8.0, 8.0]);
     wall(&mut w, [0.0, 0.0], [0.15, 8.0]);
     wall(&mut w, [7.85, 0.0], [8.0, 8.0]);
-    // Corridors 1.3 m wide with dead ends.
-    wall(&mut w, [2.0, 0.0], [2.15, 6.0]);
-    wall(&mut w, [4.0, 2.0], [4.15, 8.0]);
-    wall(&mut w, [6.0, 0.0], [6.15, 6.0]);
-    wall(&mut w, [4.15, 4.0], [5.3, 4.15]); // a dead-end pocket
+    // The start corridor (x < 2) opens to the middle one at the top; the
+    // middle one (2.15 < x < 4) opens to the east part only at the bottom,
+    // so its upper half is a dead end for a robot heading east; a pocket
+    // in the east part is another.
+    wall(&mut w, [2.0, 0.0], [2.15, 4.5]);
+    wall(&mut w, [4.0, 1.6], [4.15, 8.0]);
+    wall(&mut w, [5.5, 3.0], [8.0, 3.15]);
+    wall(&mut w, [5.5, 3.15], [5.65, 5.5]);
     w
 }
 
@@ -237,7 +240,9 @@ pub fn maze_easy() -> Scenario {
     .expect("solvable")
 }
 
-/// Maze Hard: the goal is three corridors away, behind dead ends.
+/// Maze Hard: the goal lies 4.5 m east of the start, behind two walls: the
+/// way leads up the start corridor, down the middle one past its dead end
+/// and under the second wall (about 13 m).
 pub fn maze_hard() -> Scenario {
     finish(
         "maze-hard",
@@ -247,7 +252,7 @@ pub fn maze_hard() -> Scenario {
             y: 1.0,
             yaw: std::f32::consts::FRAC_PI_2,
         },
-        [7.0, 1.0],
+        [5.5, 1.0],
     )
     .expect("solvable")
 }

@@ -230,3 +230,150 @@ fn episode_metrics() {
     assert!(spl > 0.45 && spl <= 0.5, "{spl}");
     assert_eq!(cr, 0.0);
 }
+
+fn scenarios_dir() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios")
+}
+
+#[test]
+fn shipped_scenario_files_are_the_generated_scenarios() {
+    use dreamflow_sim::scenario::{self, from_file};
+    for (file, generated) in [
+        ("hallway.yaml", scenario::hallway()),
+        ("maze-easy.yaml", scenario::maze_easy()),
+        ("maze-hard.yaml", scenario::maze_hard()),
+        ("pits-0.3-seed3.yaml", scenario::pits(3, 0.3)),
+    ] {
+        let loaded = from_file(&scenarios_dir().join(file), 0).unwrap();
+        assert_eq!(loaded.name, generated.name);
+        assert_eq!(
+            (loaded.start, loaded.goal),
+            (generated.start, generated.goal)
+        );
+        let (a, b) = (&loaded.world, &generated.world);
+        assert_eq!(
+            (a.cols, a.rows, a.origin, a.resolution),
+            (b.cols, b.rows, b.origin, b.resolution)
+        );
+        let range = 2.0; // heights span at most -1..1 m here
+        for (x, y) in a.heights.iter().zip(&b.heights) {
+            assert!(
+                (x - y).abs() <= range / 131070.0 + 1e-6,
+                "{file}: {x} vs {y}"
+            );
+        }
+        assert_eq!(loaded.shortest, generated.shortest, "{file}");
+    }
+}
+
+#[test]
+fn a_ros_occupancy_image_loads_with_sampled_start_and_goal() {
+    use dreamflow_sim::scenario::from_file;
+    let path = scenarios_dir().join("rooms.yaml");
+    let a = from_file(&path, 1).unwrap();
+    assert_eq!((a.world.cols, a.world.rows), (80, 60));
+    // Black walls became 1 m high; white floor is 1/255 m.
+    assert_eq!(a.world.height(0.1, 3.0), 1.0);
+    assert!((a.world.height(1.5, 1.5) - 1.0 / 255.0).abs() < 1e-6);
+    assert!((a.goal[0] - a.start.x).hypot(a.goal[1] - a.start.y) >= 3.0);
+    // The seed picks the start and goal; the same seed the same ones.
+    assert_eq!(from_file(&path, 1).unwrap(), a);
+    assert_ne!(from_file(&path, 2).unwrap().start, a.start);
+}
+
+#[test]
+fn bad_scenario_files_are_typed_errors() {
+    use dreamflow_sim::map_file::MapFileError;
+    use dreamflow_sim::scenario::from_file;
+    let dir = std::env::temp_dir().join(format!("dfsim-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(scenarios_dir().join("rooms.pgm"), dir.join("rooms.pgm")).unwrap();
+    let base = std::fs::read_to_string(scenarios_dir().join("rooms.yaml")).unwrap();
+    let case = |name: &str, text: String| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        from_file(&p, 1).unwrap_err()
+    };
+    assert!(matches!(
+        case("missing.yaml", base.replace("rooms.pgm", "nope.pgm")),
+        MapFileError::Io { .. }
+    ));
+    assert!(matches!(
+        case(
+            "blocked.yaml",
+            format!("{base}start: [0.1, 3.0, 0.0]\ngoal: [4.0, 3.0]\n")
+        ),
+        MapFileError::Placement(_)
+    ));
+    let e = case(
+        "outside.yaml",
+        format!("{base}start: [1.5, 1.5, 0.0]\ngoal: [40.0, 3.0]\n"),
+    );
+    assert!(e.to_string().contains("outside the world"), "{e}");
+    // A closed room: the door is walled up, start and goal on either side.
+    std::fs::write(
+        dir.join("tiny.pgm"),
+        b"P5 4 4 255\n\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00",
+    )
+    .unwrap();
+    let e = case(
+        "tiny.yaml",
+        "image: tiny.pgm\nresolution: 0.1\norigin: [0, 0, 0]\nheight_scale: 1\n".into(),
+    );
+    assert!(matches!(e, MapFileError::Placement(_)), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn grid_map_output_holds_the_seen_terrain_in_grid_map_layout() {
+    use dreamflow_sim::grid_map::ElevationMapper;
+    let mut w = World::flat(8.0, 8.0, 0.1);
+    w.set_box([5.0, 3.0], [5.3, 5.0], 0.8);
+    let mut robot = Robot::new(
+        Pose {
+            x: 2.0,
+            y: 4.0,
+            yaw: 0.05,
+        },
+        TrackingModel::default(),
+        3,
+    );
+    let mut sensor = Sensor::new(4);
+    let mut mapper = ElevationMapper::new([40, 40], 0.1, &robot.pose, 5);
+    let mut local = vec![0f32; MapSpec::LOCAL.cells()];
+    let mut starts = std::collections::HashSet::new();
+    for _ in 0..150 {
+        robot.step(&w, [0.8, 0.0, 0.0], 0.02);
+        sensor.scan(&w, &robot.pose, &MapSpec::LOCAL, true, &mut local);
+        mapper.update(&w, &robot.pose, &MapSpec::LOCAL, &local);
+        starts.insert(mapper.map.start_index);
+    }
+    let m = &mapper.map;
+    assert!(starts.len() > 10, "the circular buffer moved");
+    assert!(
+        (m.position[0] - robot.pose.x).abs() <= 0.051,
+        "the map follows the robot"
+    );
+    // Read it back with grid_map's formulas, written out independently:
+    // buffer (i, j) is element i + j * nx; unwrapped u = (i - si) mod nx;
+    // centre = position + length / 2 - (u + 0.5) * res.
+    let (nx, ny) = (m.size[0], m.size[1]);
+    let (mut known, mut behind_box) = (0, 0);
+    for j in 0..ny {
+        for i in 0..nx {
+            let v = m.data[i + j * nx];
+            let u = (i + nx - m.start_index[0]) % nx;
+            let q = (j + ny - m.start_index[1]) % ny;
+            let x = m.position[0] + nx as f32 * 0.05 - (u as f32 + 0.5) * 0.1;
+            let y = m.position[1] + ny as f32 * 0.05 - (q as f32 + 0.5) * 0.1;
+            if v.is_finite() {
+                known += 1;
+                assert!((v - w.height(x, y)).abs() <= 0.0101, "({x}, {y}): {v}");
+            } else if x > 5.4 && x < 5.6 && (3.2..4.8).contains(&y) {
+                behind_box += 1;
+            }
+        }
+    }
+    assert!(known > 500, "{known} cells seen");
+    assert!(behind_box > 5, "the shadow of the box stays unknown");
+}

@@ -1,0 +1,110 @@
+//! A privileged baseline driver: it knows the whole map, plans the shortest
+//! inflated-free path once and follows it by pure pursuit. It drives the
+//! `dreamflow sim run` pictures and gives reference SR/SPL/CR figures; it is
+//! not the DreamFlow policy.
+
+use crate::planner::Plan;
+use crate::robot::Pose;
+
+/// Pure pursuit on a planned path.
+#[derive(Clone, Debug)]
+pub struct PathFollower {
+    waypoints: Vec<[f32; 2]>,
+    next: usize,
+    /// Look-ahead distance (m).
+    pub lookahead: f32,
+    /// Cruise speed (m/s).
+    pub speed: f32,
+    /// Yaw-rate gain (1/s) and limit (rad/s).
+    pub turn_gain: f32,
+    /// Yaw-rate limit (rad/s).
+    pub max_turn: f32,
+}
+
+impl PathFollower {
+    /// Follows `plan` with the defaults: 0.5 m look-ahead, 0.9 m/s, yaw
+    /// gain 2.5 /s up to 1.5 rad/s.
+    pub fn new(plan: &Plan) -> Self {
+        Self {
+            waypoints: plan.waypoints.clone(),
+            next: 0,
+            lookahead: 0.5,
+            speed: 0.9,
+            turn_gain: 2.5,
+            max_turn: 1.5,
+        }
+    }
+
+    /// The command `(vx, vy, wz)` at `pose`: steer at the first waypoint
+    /// farther than the look-ahead, slow down for large heading errors
+    /// (turning in place beyond 60 degrees).
+    pub fn command(&mut self, pose: &Pose) -> [f32; 3] {
+        let d = |w: [f32; 2]| (w[0] - pose.x).hypot(w[1] - pose.y);
+        while self.next + 1 < self.waypoints.len() && d(self.waypoints[self.next]) < self.lookahead
+        {
+            self.next += 1;
+        }
+        let Some(&target) = self.waypoints.get(self.next) else {
+            return [0.0; 3];
+        };
+        let heading = (target[1] - pose.y).atan2(target[0] - pose.x);
+        let mut err = heading - pose.yaw;
+        while err > std::f32::consts::PI {
+            err -= std::f32::consts::TAU;
+        }
+        while err < -std::f32::consts::PI {
+            err += std::f32::consts::TAU;
+        }
+        let wz = (self.turn_gain * err).clamp(-self.max_turn, self.max_turn);
+        let vx = if err.abs() > std::f32::consts::FRAC_PI_3 {
+            0.0
+        } else {
+            self.speed * err.cos()
+        };
+        [vx, 0.0, wz]
+    }
+}
+
+/// Runs one episode of `scenario` with the baseline (robot noise from
+/// `seed`, steps of `dt`); returns its record and the poses, start included.
+/// None when the planner finds no path.
+pub fn run_episode(
+    scenario: &crate::scenario::Scenario,
+    seed: u64,
+    dt: f32,
+) -> Option<(crate::episode::EpisodeRecord, Vec<Pose>)> {
+    let model = crate::robot::TrackingModel::default();
+    let s = scenario.start;
+    let plan = crate::planner::plan(&scenario.world, &model, [s.x, s.y], scenario.goal)?;
+    let mut follower = PathFollower::new(&plan);
+    let mut episode = crate::episode::Episode::new(scenario.clone(), seed);
+    let mut poses = vec![episode.robot.pose];
+    loop {
+        let cmd = follower.command(&episode.robot.pose);
+        let end = episode.step(cmd, dt);
+        poses.push(episode.robot.pose);
+        if let Some(rec) = end {
+            return Some((rec, poses));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario;
+
+    #[test]
+    fn baseline_reaches_the_goal_of_the_named_scenarios() {
+        for s in [
+            scenario::hallway(),
+            scenario::maze_easy(),
+            scenario::maze_hard(),
+        ] {
+            let (rec, poses) = run_episode(&s, 1, 0.02).unwrap();
+            assert!(rec.success, "{}: {rec:?}", s.name);
+            assert!(rec.path >= rec.shortest * 0.9, "{}: {rec:?}", s.name);
+            assert_eq!(poses.len() as f32, (rec.time_s / 0.02).round() + 1.0);
+        }
+    }
+}
