@@ -15,6 +15,7 @@ pub mod episode;
 pub mod follower;
 pub mod grid_map;
 pub mod map_file;
+pub mod occlusion;
 pub mod planner;
 pub mod robot;
 pub mod scenario;

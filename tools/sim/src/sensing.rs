@@ -4,14 +4,16 @@
 //!
 //! - the local map as the LiDAR sees it: a cell is unknown (NaN) when the
 //!   straight line from the sensor to the terrain at the cell passes below
-//!   the terrain of another cell on the way; visible cells get seeded
-//!   uniform noise;
+//!   the terrain of another cell on the way ([`crate::occlusion`]); visible
+//!   cells get seeded uniform noise;
 //! - the extended map: exact terrain heights, unoccluded (occlusion is an
 //!   option for studies).
 
+use crate::occlusion::{Method, OcclusionTable, Scratch};
 use crate::robot::Pose;
 use crate::world::{World, OUTSIDE_HEIGHT};
 use dreamflow_testkit::rng::SplitMix64;
+use std::sync::Arc;
 
 /// Geometry of one robot-centric map.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -56,119 +58,6 @@ impl MapSpec {
     }
 }
 
-/// The sensor rays of one map geometry: for every cell `i`, the cells its
-/// ray crosses on the way and where (fraction `t` of the way); stored
-/// twice, by target (`rays`, the definition) and by occluder (`shadows`,
-/// what a step walks). Body frame, so computed once per map geometry.
-#[derive(Clone, Debug, PartialEq)]
-struct OcclusionTable {
-    spec: MapSpec,
-    /// `ray_starts[i]..ray_starts[i + 1]` index `rays` for target cell `i`:
-    /// `(occluder, t)`.
-    ray_starts: Vec<u32>,
-    rays: Vec<(u32, f32)>,
-    /// `shadow_starts[o]..shadow_starts[o + 1]` index `shadows` for
-    /// occluder cell `o`: `(target, t)`.
-    shadow_starts: Vec<u32>,
-    shadows: Vec<(u32, f32)>,
-}
-
-impl OcclusionTable {
-    fn new(spec: MapSpec) -> Self {
-        let mut ray_starts = vec![0u32];
-        let mut rays = Vec::new();
-        let res = spec.resolution;
-        let cell_of = |x: f32, y: f32| -> Option<usize> {
-            let r = ((x - spec.center[0]) / res + (spec.rows as f32 - 1.0) / 2.0).round();
-            let c = ((y - spec.center[1]) / res + (spec.cols as f32 - 1.0) / 2.0).round();
-            (r >= 0.0 && c >= 0.0 && (r as usize) < spec.rows && (c as usize) < spec.cols)
-                .then_some(r as usize * spec.cols + c as usize)
-        };
-        for r in 0..spec.rows {
-            for c in 0..spec.cols {
-                let me = r * spec.cols + c;
-                let [x, y] = spec.cell_center(r, c);
-                let dist = (x * x + y * y).sqrt();
-                let n = (dist / (res * 0.5)).floor() as usize;
-                let mut last = None;
-                for k in 1..n {
-                    let t = k as f32 / n as f32;
-                    if let Some(o) = cell_of(t * x, t * y) {
-                        if o != me && last != Some(o) {
-                            rays.push((o as u32, t));
-                            last = Some(o);
-                        }
-                    }
-                }
-                ray_starts.push(rays.len() as u32);
-            }
-        }
-        let cells = spec.cells();
-        let mut by_occluder: Vec<Vec<(u32, f32)>> = vec![Vec::new(); cells];
-        for i in 0..cells {
-            for &(o, t) in &rays[ray_starts[i] as usize..ray_starts[i + 1] as usize] {
-                by_occluder[o as usize].push((i as u32, t));
-            }
-        }
-        let mut shadow_starts = vec![0u32];
-        let mut shadows = Vec::with_capacity(rays.len());
-        for list in by_occluder {
-            shadows.extend(list);
-            shadow_starts.push(shadows.len() as u32);
-        }
-        Self {
-            spec,
-            ray_starts,
-            rays,
-            shadow_starts,
-            shadows,
-        }
-    }
-
-    /// Whether occluder height `h_o` hides a target of height `h_i` at
-    /// fraction `t` of the ray from a sensor at `hs` (the definition).
-    #[inline]
-    fn hides(h_o: f32, h_i: f32, t: f32, hs: f32) -> bool {
-        h_o > hs + t * (h_i - hs) + SLACK
-    }
-
-    /// Marks the hidden cells of `heights` in `hidden`, walking the
-    /// shadows of the cells that can hide anything at all: the ray height
-    /// `hs + t (h_i - hs)` never drops below `min(hs, min_i h_i)`, so a
-    /// cell not higher than that plus the slack (less a margin for
-    /// rounding) is skipped; on flat ground, every cell is. Equal to
-    /// [`Self::hidden_reference`] (property-tested).
-    fn hidden(&self, heights: &[f32], hs: f32, hidden: &mut [bool]) {
-        hidden.fill(false);
-        let floor = heights.iter().fold(hs, |m, &h| m.min(h)) + SLACK - 1e-5;
-        for (o, &h_o) in heights.iter().enumerate() {
-            if h_o <= floor {
-                continue;
-            }
-            let range = self.shadow_starts[o] as usize..self.shadow_starts[o + 1] as usize;
-            for &(i, t) in &self.shadows[range] {
-                let i = i as usize;
-                hidden[i] |= Self::hides(h_o, heights[i], t, hs);
-            }
-        }
-    }
-
-    /// The definition, target by target along its ray.
-    #[cfg(test)]
-    fn hidden_reference(&self, heights: &[f32], hs: f32, hidden: &mut [bool]) {
-        for (i, h) in hidden.iter_mut().enumerate() {
-            let range = self.ray_starts[i] as usize..self.ray_starts[i + 1] as usize;
-            *h = self.rays[range]
-                .iter()
-                .any(|&(o, t)| Self::hides(heights[o as usize], heights[i], t, hs));
-        }
-    }
-}
-
-/// Slack of the occlusion test (m): an occluder must rise this much above
-/// the ray.
-const SLACK: f32 = 0.01;
-
 /// The LiDAR model.
 #[derive(Clone, Debug)]
 pub struct Sensor {
@@ -177,7 +66,8 @@ pub struct Sensor {
     /// Noise half-width on visible cells (m).
     pub noise: f32,
     rng: SplitMix64,
-    table: Option<OcclusionTable>,
+    table: Option<Arc<OcclusionTable>>,
+    scratch: Scratch,
     hidden: Vec<bool>,
 }
 
@@ -189,6 +79,7 @@ impl Sensor {
             noise: 0.01,
             rng: SplitMix64::new(seed),
             table: None,
+            scratch: Scratch::default(),
             hidden: Vec::new(),
         }
     }
@@ -237,20 +128,41 @@ impl Sensor {
         self.occlude(ls, local);
     }
 
-    /// Occlusion and noise on clean heights `out` of map `spec`.
-    ///
-    /// Occlusion uses the map's own cells as occluders: a cell is hidden
-    /// when a cell its sensor ray crosses is higher than the ray there (1 cm
-    /// of slack). The crossings depend only on the map geometry and are
-    /// computed once; a step costs a few comparisons per cell.
-    fn occlude(&mut self, spec: &MapSpec, out: &mut [f32]) {
-        if self.table.as_ref().is_none_or(|t| t.spec != *spec) {
-            self.table = Some(OcclusionTable::new(*spec));
-        }
+    /// The plain twin of [`Self::observe`]: both maps sampled point by
+    /// point with [`World::height`] in f32, occlusion decided target by
+    /// target along each ray (the definition). Same noise stream; the
+    /// benchmark compares the two and the tests bound their difference.
+    pub fn observe_reference(
+        &mut self,
+        world: &World,
+        pose: &Pose,
+        specs: (&MapSpec, &MapSpec),
+        local: &mut [f32],
+        extended: &mut [f32],
+    ) {
+        let (ls, es) = specs;
+        sample_terrain_reference(world, pose, es, extended);
+        sample_terrain_reference(world, pose, ls, local);
+        self.ensure_table(ls);
         let table = self.table.as_ref().expect("built above");
-        // Decide visibility on the clean heights first, then add noise.
-        self.hidden.resize(spec.cells(), false);
-        table.hidden(out, self.height, &mut self.hidden);
+        self.hidden.resize(ls.cells(), false);
+        table.hidden(
+            local,
+            self.height,
+            Method::Reference,
+            &mut self.scratch,
+            &mut self.hidden,
+        );
+        self.add_noise(local);
+    }
+
+    fn ensure_table(&mut self, spec: &MapSpec) {
+        if self.table.as_ref().is_none_or(|t| t.spec != *spec) {
+            self.table = Some(OcclusionTable::shared(spec));
+        }
+    }
+
+    fn add_noise(&mut self, out: &mut [f32]) {
         for (v, &h) in out.iter_mut().zip(&self.hidden) {
             *v = if h {
                 f32::NAN
@@ -258,6 +170,25 @@ impl Sensor {
                 *v + (self.rng.unit_f32() * 2.0 - 1.0) * self.noise
             };
         }
+    }
+
+    /// Occlusion and noise on clean heights `out` of map `spec`.
+    ///
+    /// Occlusion uses the map's own cells as occluders (the definition and
+    /// its evaluation are in [`crate::occlusion`]).
+    fn occlude(&mut self, spec: &MapSpec, out: &mut [f32]) {
+        self.ensure_table(spec);
+        let table = self.table.as_ref().expect("built above");
+        // Decide visibility on the clean heights first, then add noise.
+        self.hidden.resize(spec.cells(), false);
+        table.hidden(
+            out,
+            self.height,
+            Method::Auto,
+            &mut self.scratch,
+            &mut self.hidden,
+        );
+        self.add_noise(out);
     }
 }
 
@@ -278,6 +209,19 @@ pub fn window_offset(inner: &MapSpec, outer: &MapSpec) -> Option<(usize, usize)>
         && r0 as usize + inner.rows <= outer.rows
         && c0 as usize + inner.cols <= outer.cols)
         .then_some((r0 as usize, c0 as usize))
+}
+
+/// The plain twin of [`sample_terrain`]: every cell centre rotated into
+/// the world in f32 and looked up with [`World::height`].
+pub fn sample_terrain_reference(world: &World, pose: &Pose, spec: &MapSpec, out: &mut [f32]) {
+    let (s, c) = pose.yaw.sin_cos();
+    for r in 0..spec.rows {
+        for col in 0..spec.cols {
+            let [bx, by] = spec.cell_center(r, col);
+            out[r * spec.cols + col] =
+                world.height(pose.x + c * bx - s * by, pose.y + s * bx + c * by);
+        }
+    }
 }
 
 /// Fractional bits of the fixed-point cell coordinates in
@@ -334,26 +278,41 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(64))]
-        /// The shadow walk marks exactly the cells the definition hides,
-        /// on terrains of boxes, pits and rough ground.
+        /// Fixed-point sampling picks the cell the plain f32 lookup picks,
+        /// except where a sample point lies within 1e-3 cell of a grid
+        /// line (where either cell is right), inside and outside the world.
         #[test]
-        fn shadow_walk_equals_the_ray_definition(
+        fn fast_sampling_equals_the_plain_lookup(
             seed in any::<u64>(),
-            rough in 0.0f32..0.3,
-            pit in any::<bool>(),
+            x in -1.0f32..9.0,
+            y in -1.0f32..9.0,
+            yaw in -7.0f32..7.0,
         ) {
-            let spec = MapSpec::LOCAL;
-            let table = OcclusionTable::new(spec);
+            let mut w = World::flat(8.0, 8.0, 0.1);
             let mut rng = SplitMix64::new(seed);
-            let mut h: Vec<f32> = (0..spec.cells()).map(|_| rng.uniform(-rough, rough)).collect();
-            for _ in 0..4 {
-                let i = (rng.next_u64() % spec.cells() as u64) as usize;
-                h[i] = if pit { -rng.uniform(0.2, 1.0) } else { rng.uniform(0.2, 1.5) };
+            for h in &mut w.heights {
+                *h = rng.uniform(-1.0, 1.0);
             }
-            let (mut fast, mut slow) = (vec![false; spec.cells()], vec![false; spec.cells()]);
-            table.hidden(&h, 0.45, &mut fast);
-            table.hidden_reference(&h, 0.45, &mut slow);
-            prop_assert_eq!(fast, slow);
+            let pose = Pose { x, y, yaw };
+            for spec in [MapSpec::LOCAL, MapSpec::EXTENDED] {
+                let (mut fast, mut plain) = (vec![0f32; spec.cells()], vec![0f32; spec.cells()]);
+                sample_terrain(&w, &pose, &spec, &mut fast);
+                sample_terrain_reference(&w, &pose, &spec, &mut plain);
+                let (s, c) = yaw.sin_cos();
+                for r in 0..spec.rows {
+                    for col in 0..spec.cols {
+                        let i = r * spec.cols + col;
+                        if fast[i] == plain[i] {
+                            continue;
+                        }
+                        let [bx, by] = spec.cell_center(r, col);
+                        let u = (x + c * bx - s * by) / 0.1;
+                        let v = (y + s * bx + c * by) / 0.1;
+                        let edge = (u - u.round()).abs().min((v - v.round()).abs());
+                        prop_assert!(edge < 1e-3, "cell ({r}, {col}) differs {edge} cell from an edge");
+                    }
+                }
+            }
         }
     }
 }

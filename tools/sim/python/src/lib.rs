@@ -1,0 +1,201 @@
+//! Python bindings of `dreamflow-sim` (module `dreamflow_sim._native`,
+//! wrapped by the `dreamflow_sim` package): the batched environments with
+//! numpy arrays in and out, scenario files, and the constants of the map
+//! layout. The arrays are copies; the simulation itself runs in Rust with
+//! the GIL released.
+
+use dreamflow_sim::batch::{
+    BatchConfig, BatchEnv as RustBatch, Outputs, ScenarioSource, STATE_LEN,
+};
+use dreamflow_sim::scenario;
+use dreamflow_sim::MapSpec;
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+fn source(name: &str, seed: u64, file: Option<&str>) -> PyResult<ScenarioSource> {
+    if let Some(f) = file {
+        return scenario::from_file(std::path::Path::new(f), seed)
+            .map(ScenarioSource::Fixed)
+            .map_err(|e| PyValueError::new_err(e.to_string()));
+    }
+    Ok(match name {
+        "training" => ScenarioSource::Training,
+        "pits" => ScenarioSource::Pits,
+        other => ScenarioSource::Fixed(scenario::by_name(other, seed).ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "unknown scenario source `{other}`: training, pits, hallway, maze-easy, maze-hard, training-<density>, pits-<density>"
+            ))
+        })?),
+    })
+}
+
+/// N environments stepped together (see `docs/simulator.md`).
+#[pyclass(module = "dreamflow_sim._native")]
+struct BatchEnv {
+    inner: RustBatch,
+}
+
+fn outputs_dict<'py>(py: Python<'py>, out: &Outputs, n: usize) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let (ls, es) = (MapSpec::LOCAL, MapSpec::EXTENDED);
+    d.set_item(
+        "local",
+        PyArray1::from_slice(py, &out.local).reshape([n, ls.rows, ls.cols])?,
+    )?;
+    d.set_item(
+        "extended",
+        PyArray1::from_slice(py, &out.extended).reshape([n, es.rows, es.cols])?,
+    )?;
+    d.set_item(
+        "state",
+        PyArray1::from_slice(py, &out.state).reshape([n, STATE_LEN])?,
+    )?;
+    d.set_item("reward", PyArray1::from_slice(py, &out.reward))?;
+    d.set_item("done", PyArray1::from_slice(py, &out.done))?;
+    d.set_item("success", PyArray1::from_slice(py, &out.success))?;
+    d.set_item("collisions", PyArray1::from_slice(py, &out.collisions))?;
+    Ok(d)
+}
+
+#[pymethods]
+impl BatchEnv {
+    /// `BatchEnv(envs, seed, density=0.2, source="training", dt=0.02,
+    /// occlude_extended=False, file=None)`; `source` is training, pits or a
+    /// named scenario; `file` a scenario YAML used for every episode.
+    #[new]
+    #[pyo3(signature = (envs, seed, density=0.2, source="training", dt=0.02, occlude_extended=false, file=None))]
+    fn new(
+        envs: usize,
+        seed: u64,
+        density: f32,
+        source: &str,
+        dt: f32,
+        occlude_extended: bool,
+        file: Option<&str>,
+    ) -> PyResult<Self> {
+        if envs == 0 {
+            return Err(PyValueError::new_err("envs must be at least 1"));
+        }
+        if !(dt.is_finite() && dt > 0.0 && density.is_finite() && density >= 0.0) {
+            return Err(PyValueError::new_err("dt must be > 0 and density >= 0"));
+        }
+        let src = self::source(source, seed, file)?;
+        Ok(Self {
+            inner: RustBatch::new(BatchConfig {
+                envs,
+                seed,
+                density,
+                source: src,
+                dt,
+                occlude_extended,
+            }),
+        })
+    }
+
+    /// Number of environments.
+    #[getter]
+    fn envs(&self) -> usize {
+        self.inner.config().envs
+    }
+
+    /// The outputs of the last step (or of the start), as a dict of arrays.
+    fn observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        outputs_dict(py, self.inner.outputs(), self.envs())
+    }
+
+    /// Steps every environment under `commands` (float32, shape (envs, 3):
+    /// vx, vy, wz) and returns the outputs.
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        commands: PyReadonlyArray2<'py, f32>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let n = self.envs();
+        if commands.shape() != [n, 3] {
+            return Err(PyValueError::new_err(format!(
+                "commands must have shape ({n}, 3), got {:?}",
+                commands.shape()
+            )));
+        }
+        let cmds = commands
+            .as_slice()
+            .map_err(|_| PyValueError::new_err("commands must be C-contiguous"))?
+            .to_vec();
+        let inner = &mut self.inner;
+        py.detach(|| {
+            inner.step(&cmds);
+        });
+        outputs_dict(py, self.inner.outputs(), n)
+    }
+
+    /// Sets the obstacle density of episodes started from now on.
+    fn set_density(&mut self, density: f32) -> PyResult<()> {
+        if !(density.is_finite() && density >= 0.0) {
+            return Err(PyValueError::new_err("density must be >= 0"));
+        }
+        self.inner.set_density(density);
+        Ok(())
+    }
+
+    /// Records of the episodes that ended since the last call: a list of
+    /// dicts (env, success, time_s, path, shortest, collisions).
+    fn take_records<'py>(&mut self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        self.inner
+            .take_records()
+            .into_iter()
+            .map(|(env, r)| {
+                let d = PyDict::new(py);
+                d.set_item("env", env)?;
+                d.set_item("success", r.success)?;
+                d.set_item("time_s", r.time_s)?;
+                d.set_item("path", r.path)?;
+                d.set_item("shortest", r.shortest)?;
+                d.set_item("collisions", r.collisions)?;
+                Ok(d)
+            })
+            .collect()
+    }
+
+    /// The current scenario of environment `i`: a dict with name, the
+    /// height grid (rows along +y, columns along +x), resolution, origin,
+    /// start (x, y, yaw) and goal (x, y).
+    fn scenario<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyDict>> {
+        if i >= self.envs() {
+            return Err(PyValueError::new_err(format!("no environment {i}")));
+        }
+        let s = self.inner.scenario(i);
+        let d = PyDict::new(py);
+        d.set_item("name", &s.name)?;
+        d.set_item(
+            "heights",
+            PyArray1::from_slice(py, &s.world.heights).reshape([s.world.rows, s.world.cols])?,
+        )?;
+        d.set_item("resolution", s.world.resolution)?;
+        d.set_item("origin", (s.world.origin[0], s.world.origin[1]))?;
+        d.set_item("start", (s.start.x, s.start.y, s.start.yaw))?;
+        d.set_item("goal", (s.goal[0], s.goal[1]))?;
+        d.set_item("shortest", s.shortest)?;
+        Ok(d)
+    }
+}
+
+/// The compiled module.
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<BatchEnv>()?;
+    m.add("LOCAL_SHAPE", (MapSpec::LOCAL.rows, MapSpec::LOCAL.cols))?;
+    m.add(
+        "EXTENDED_SHAPE",
+        (MapSpec::EXTENDED.rows, MapSpec::EXTENDED.cols),
+    )?;
+    m.add("RESOLUTION", MapSpec::LOCAL.resolution)?;
+    m.add(
+        "STATE_FIELDS",
+        ("x", "y", "yaw", "vx", "vy", "wz", "goal_x", "goal_y"),
+    )?;
+    m.add("SUCCESS_RADIUS", dreamflow_sim::episode::SUCCESS_RADIUS)?;
+    m.add("TIME_LIMIT_S", dreamflow_sim::episode::TIME_LIMIT_S)?;
+    Ok(())
+}

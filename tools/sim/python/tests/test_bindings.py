@@ -1,0 +1,132 @@
+"""The Python bindings: shapes and types, determinism (two runs, and the
+bytes of the Rust CLI for the same seed and commands), auto-reset records,
+and input checks."""
+
+import os
+import pathlib
+import subprocess
+
+import numpy as np
+import pytest
+
+import dreamflow_sim as ds
+
+ROOT = pathlib.Path(__file__).resolve().parents[4]
+
+
+def dreamflow_bin() -> pathlib.Path:
+    """The `dreamflow` CLI: $DREAMFLOW_BIN, or built here (release)."""
+    env = os.environ.get("DREAMFLOW_BIN")
+    if env:
+        return pathlib.Path(env)
+    subprocess.run(
+        ["cargo", "build", "-q", "--release", "-p", "dreamflow-cli"], cwd=ROOT, check=True
+    )
+    return ROOT / "target" / "release" / "dreamflow"
+
+
+def commands(steps: int, envs: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-1.0, 1.0, size=(steps, envs, 3)).astype(np.float32)
+
+
+def run_python(envs, seed, cmds, **kw) -> bytes:
+    env = ds.BatchEnv(envs, seed, **kw)
+    out = [ds.trace_bytes(env.observations())]
+    for c in cmds:
+        out.append(ds.trace_bytes(env.step(np.ascontiguousarray(c))))
+    return b"".join(out)
+
+
+def test_shapes_types_and_occlusion():
+    env = ds.BatchEnv(3, 1, density=0.4)
+    o = env.step(np.zeros((3, 3), np.float32))
+    assert o["local"].shape == (3, *ds.LOCAL_SHAPE) == (3, 30, 20)
+    assert o["extended"].shape == (3, *ds.EXTENDED_SHAPE) == (3, 60, 40)
+    assert o["state"].shape == (3, len(ds.STATE_FIELDS))
+    assert o["local"].dtype == np.float32 and o["done"].dtype == np.uint8
+    assert np.isfinite(o["extended"]).all(), "the extended map is exact"
+    assert np.isnan(o["local"]).any(), "the local map has occluded cells"
+    s = env.scenario(0)
+    assert s["heights"].shape == (80, 80) and s["shortest"] > 0
+
+
+def test_same_seed_same_bits_and_seed_matters():
+    cmds = commands(200, 4, 3)
+    a = run_python(4, 11, cmds)
+    assert a == run_python(4, 11, cmds)
+    assert a != run_python(4, 12, cmds)
+
+
+@pytest.mark.parametrize("source", ["training", "pits", "maze-hard"])
+def test_python_matches_the_rust_cli_bit_for_bit(tmp_path, source):
+    envs, seed, steps = 4, 7, 300
+    cmds = commands(steps, envs, 5)
+    cmd_file = tmp_path / "cmds.f32"
+    cmd_file.write_bytes(cmds.astype("<f4").tobytes())
+    out = tmp_path / "trace.bin"
+    subprocess.run(
+        [
+            str(dreamflow_bin()),
+            "sim",
+            "trace",
+            "--envs",
+            str(envs),
+            "--seed",
+            str(seed),
+            "--density",
+            "0.3",
+            "--source",
+            source,
+            "--commands",
+            str(cmd_file),
+            "--out",
+            str(out),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    rust = out.read_bytes()
+    py = run_python(envs, seed, cmds, density=0.3, source=source)
+    assert len(py) == len(rust)
+    assert py == rust
+    print(f"\n{source}: {steps} steps x {envs} envs, {len(py)} bytes identical in Rust and Python")
+
+
+def test_auto_reset_and_records():
+    env = ds.BatchEnv(2, 0, source="hallway")
+    start = env.observations()["state"][:, :3].copy()
+    ended = [False, False]
+    for _ in range(1000):
+        o = env.step(np.tile(np.float32([0.8, 0.0, 0.0]), (2, 1)))
+        for i in np.flatnonzero(o["done"]):
+            ended[i] = True
+            assert o["success"][i] == 1
+            np.testing.assert_array_equal(o["state"][i, :3], start[i], "reset to the start")
+        if all(ended):
+            break
+    assert all(ended), "driving down the hallway ends both episodes"
+    recs = env.take_records()
+    assert sorted(r["env"] for r in recs) == [0, 1] and all(r["success"] for r in recs)
+    assert env.take_records() == []
+
+
+def test_bad_inputs_raise():
+    env = ds.BatchEnv(2, 0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((3, 3), np.float32))
+    with pytest.raises(ValueError, match="contiguous"):
+        env.step(np.zeros((2, 6), np.float32)[:, ::2])
+    with pytest.raises(TypeError):
+        env.step(np.zeros((2, 3), np.float64))
+    with pytest.raises(ValueError, match="unknown scenario"):
+        ds.BatchEnv(1, 0, source="nowhere")
+    with pytest.raises(ValueError, match="envs"):
+        ds.BatchEnv(0, 0)
+    with pytest.raises(ValueError, match="No such file"):
+        ds.BatchEnv(1, 0, file=str(ROOT / "no-such.yaml"))
+
+
+def test_scenario_files_load(tmp_path):
+    env = ds.BatchEnv(1, 3, file=str(ROOT / "tools/sim/scenarios/rooms.yaml"))
+    assert env.scenario(0)["name"] == "rooms"
