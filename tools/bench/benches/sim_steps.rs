@@ -80,6 +80,9 @@ fn batch(source: ScenarioSource, density: f32, round: u64) -> f64 {
     STEPS as f64 / t0.elapsed().as_secs_f64()
 }
 
+/// A named configuration: round number to steps/s.
+type Config = (&'static str, Box<dyn Fn(u64) -> f64>);
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -87,7 +90,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn main() {
     let pin = pin_to_cpu(1);
-    let configs: Vec<(&str, Box<dyn Fn(u64) -> f64>)> = vec![
+    let configs: Vec<Config> = vec![
         (
             "one robot, plain twin (point sampling, ray walk)",
             Box::new(|r| single(false, r)),
