@@ -74,7 +74,13 @@ pub struct Plan {
 
 /// The shortest inflated-free path between two world points, or None.
 pub fn plan(world: &World, model: &TrackingModel, from: [f32; 2], to: [f32; 2]) -> Option<Plan> {
-    let free = free_mask(world, model);
+    plan_on(world, &free_mask(world, model), from, to)
+}
+
+/// [`plan`] on a precomputed [`free_mask`] of `world` (for many queries on
+/// one world).
+pub fn plan_on(world: &World, free: &[bool], from: [f32; 2], to: [f32; 2]) -> Option<Plan> {
+    assert_eq!(free.len(), world.heights.len(), "a mask of this world");
     let (s, g) = (world.cell(from[0], from[1])?, world.cell(to[0], to[1])?);
     let cols = world.cols;
     let idx = |(r, c): (usize, usize)| r * cols + c;

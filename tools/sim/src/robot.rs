@@ -8,6 +8,7 @@
 //! footprint grown by half a cell is clear, so pushing on a wall counts
 //! once (the CR of the paper: collisions per episode).
 
+use crate::sensing::Lattice;
 use crate::world::World;
 use dreamflow_testkit::rng::SplitMix64;
 
@@ -106,19 +107,15 @@ impl Robot {
         let step = world.resolution * 0.5;
         let nx = (len / step).ceil() as usize;
         let ny = (wid / step).ceil() as usize;
-        let (s, c) = pose.yaw.sin_cos();
-        for i in 0..=nx {
-            let bx = -len / 2.0 + len * i as f32 / nx as f32;
-            for j in 0..=ny {
-                let by = -wid / 2.0 + wid * j as f32 / ny as f32;
-                let x = pose.x + c * bx - s * by;
-                let y = pose.y + s * bx + c * by;
-                if world.height(x, y).abs() > model.obstacle_height {
-                    return true;
-                }
-            }
-        }
-        false
+        let lattice = Lattice {
+            origin: [-len / 2.0, -wid / 2.0],
+            row_step: [len / nx as f32, 0.0],
+            col_step: [0.0, wid / ny as f32],
+            rows: nx + 1,
+            cols: ny + 1,
+        };
+        let limit = model.obstacle_height;
+        !lattice.walk(world, pose, |h| h.abs() <= limit)
     }
 
     fn noise(&mut self) -> f32 {

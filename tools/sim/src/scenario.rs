@@ -37,12 +37,13 @@ fn finish(name: &str, world: World, start: Pose, goal: [f32; 2]) -> Option<Scena
 }
 
 /// A free start pose and a goal at least `min_distance` apart, connected by
-/// the planner; None when 200 draws found none.
+/// the planner, with the shortest path's length; None when 200 draws found
+/// none.
 pub fn sample_start_goal(
     world: &World,
     rng: &mut SplitMix64,
     min_distance: f32,
-) -> Option<(Pose, [f32; 2])> {
+) -> Option<(Pose, [f32; 2], f32)> {
     let model = TrackingModel::default();
     let margin = 0.6f32;
     let (lo, hi) = (world.origin, world.extent());
@@ -72,8 +73,8 @@ pub fn sample_start_goal(
         {
             continue;
         }
-        if shortest_path(world, &model, [start.x, start.y], goal).is_some() {
-            return Some((start, goal));
+        if let Some(p) = crate::planner::plan_on(world, &free, [start.x, start.y], goal) {
+            return Some((start, goal, p.length));
         }
     }
     None
@@ -96,10 +97,14 @@ pub fn training(seed: u64, density: f32) -> Scenario {
                 rng.uniform(0.3, 1.0),
             );
         }
-        if let Some((start, goal)) = sample_start_goal(&w, &mut rng, 3.0) {
-            if let Some(s) = finish(&format!("training-{seed}-d{density}"), w, start, goal) {
-                return s;
-            }
+        if let Some((start, goal, shortest)) = sample_start_goal(&w, &mut rng, 3.0) {
+            return Scenario {
+                name: format!("training-{seed}-d{density}"),
+                world: w,
+                start,
+                goal,
+                shortest,
+            };
         }
     }
 }
@@ -116,7 +121,7 @@ pub fn from_file(path: &std::path::Path, seed: u64) -> Result<Scenario, MapFileE
             .unwrap_or_else(|| "scenario".into())
     });
     let model = TrackingModel::default();
-    let (start, goal) = match (meta.start, meta.goal) {
+    let (start, goal, _) = match (meta.start, meta.goal) {
         (Some([x, y, yaw]), Some(goal)) => {
             let start = Pose { x, y, yaw };
             if world.cell(x, y).is_none() || world.cell(goal[0], goal[1]).is_none() {
@@ -130,7 +135,7 @@ pub fn from_file(path: &std::path::Path, seed: u64) -> Result<Scenario, MapFileE
                     "the footprint at the start ({x}, {y}, yaw {yaw}) overlaps an obstacle"
                 )));
             }
-            (start, goal)
+            (start, goal, 0.0)
         }
         _ => {
             let mut rng = SplitMix64::new(seed);

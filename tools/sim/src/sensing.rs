@@ -237,37 +237,83 @@ const FRAC_BITS: u32 = 16;
 /// 1e-3 cell over a 60-cell row), which turns each lookup into two adds,
 /// two shifts and one bounds check.
 pub fn sample_terrain(world: &World, pose: &Pose, spec: &MapSpec, out: &mut [f32]) {
-    let one = (1u64 << FRAC_BITS) as f64;
-    let fixed = |v: f64| -> i64 {
-        let f = v * one;
-        // Far outside any world: saturate (every lookup then misses).
-        if f.is_finite() {
-            f.clamp(-(2f64.powi(60)), 2f64.powi(60)) as i64
-        } else {
-            i64::MIN / 4
-        }
+    let [x0, y0] = spec.cell_center(0, 0);
+    let lattice = Lattice {
+        origin: [x0, y0],
+        row_step: [spec.resolution, 0.0],
+        col_step: [0.0, spec.resolution],
+        rows: spec.rows,
+        cols: spec.cols,
     };
-    let (s, c) = pose.yaw.sin_cos();
-    let (s, c) = (s as f64, c as f64);
-    let inv = 1.0 / world.resolution as f64;
-    let res = spec.resolution as f64;
-    let (du_col, dv_col) = (fixed(-s * res * inv), fixed(c * res * inv));
-    let (cols, rows) = (world.cols as u64, world.rows as u64);
-    for r in 0..spec.rows {
-        let [bx, by] = spec.cell_center(r, 0);
-        let (bx, by) = (bx as f64, by as f64);
-        let mut u = fixed((pose.x as f64 + c * bx - s * by - world.origin[0] as f64) * inv);
-        let mut v = fixed((pose.y as f64 + s * bx + c * by - world.origin[1] as f64) * inv);
-        for o in &mut out[r * spec.cols..(r + 1) * spec.cols] {
-            let (wc, wr) = ((u >> FRAC_BITS) as u64, (v >> FRAC_BITS) as u64);
-            *o = if wc < cols && wr < rows {
-                world.heights[(wr * cols + wc) as usize]
-            } else {
-                OUTSIDE_HEIGHT
-            };
-            u = u.wrapping_add(du_col);
-            v = v.wrapping_add(dv_col);
+    let mut cells = out.iter_mut();
+    lattice.walk(world, pose, |h| {
+        if let Some(o) = cells.next() {
+            *o = h;
         }
+        true
+    });
+}
+
+/// Points `origin + r row_step + c col_step` of the body frame, for
+/// `r < rows`, `c < cols` (row-major).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Lattice {
+    /// Body-frame point of `(0, 0)` (m).
+    pub origin: [f32; 2],
+    /// Body-frame step from row to row (m).
+    pub row_step: [f32; 2],
+    /// Body-frame step from column to column (m).
+    pub col_step: [f32; 2],
+    /// Rows.
+    pub rows: usize,
+    /// Columns.
+    pub cols: usize,
+}
+
+impl Lattice {
+    /// Calls `f` with the terrain height under every point, in row-major
+    /// order, at the robot's `pose`; stops early when `f` returns false.
+    /// Returns whether it ran to the end.
+    pub fn walk(&self, world: &World, pose: &Pose, mut f: impl FnMut(f32) -> bool) -> bool {
+        let one = (1u64 << FRAC_BITS) as f64;
+        let fixed = |v: f64| -> i64 {
+            let f = v * one;
+            // Far outside any world: saturate (every lookup then misses).
+            if f.is_finite() {
+                f.clamp(-(2f64.powi(60)), 2f64.powi(60)) as i64
+            } else {
+                i64::MIN / 4
+            }
+        };
+        let (s, c) = pose.yaw.sin_cos();
+        let (s, c) = (s as f64, c as f64);
+        let inv = 1.0 / world.resolution as f64;
+        let rot = |bx: f64, by: f64| (c * bx - s * by, s * bx + c * by);
+        let (cx, cy) = rot(self.col_step[0] as f64, self.col_step[1] as f64);
+        let (du_col, dv_col) = (fixed(cx * inv), fixed(cy * inv));
+        let (cols, rows) = (world.cols as u64, world.rows as u64);
+        for r in 0..self.rows {
+            let (wx, wy) = rot(
+                self.origin[0] as f64 + r as f64 * self.row_step[0] as f64,
+                self.origin[1] as f64 + r as f64 * self.row_step[1] as f64,
+            );
+            let mut u = fixed((pose.x as f64 + wx - world.origin[0] as f64) * inv);
+            let mut v = fixed((pose.y as f64 + wy - world.origin[1] as f64) * inv);
+            for _ in 0..self.cols {
+                let (wc, wr) = ((u >> FRAC_BITS) as u64, (v >> FRAC_BITS) as u64);
+                let h = if wc < cols && wr < rows {
+                    world.heights[(wr * cols + wc) as usize]
+                } else {
+                    OUTSIDE_HEIGHT
+                };
+                if !f(h) {
+                    return false;
+                }
+                u = u.wrapping_add(du_col);
+                v = v.wrapping_add(dv_col);
+            }
+        }
+        true
     }
 }
 
