@@ -2,7 +2,8 @@
 # Installs everything the tests need, idempotently: Debian packages
 # (valgrind, qemu-user, the aarch64 cross linker and libc), Rust targets
 # (aarch64-unknown-linux-gnu, thumbv7em-none-eabihf), rustfmt and clippy,
-# and cargo-fuzz for the nightly toolchain. Safe to run on every CI run.
+# cargo-fuzz for the nightly toolchain, and a Python virtual environment
+# (model_export with torch, maturin). Safe to run on every CI run.
 set -euo pipefail
 
 need_apt=()
@@ -39,4 +40,9 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 echo "setup: pip install -e model_export[torch,onnx,dev] into $VENV"
 "$VENV/bin/pip" install -q -e "model_export[torch,onnx,dev]"
+# maturin builds the simulator's Python bindings (tools/sim/python).
+"$VENV/bin/python" -c 'import maturin' 2>/dev/null || {
+  echo "setup: pip install maturin into $VENV"
+  "$VENV/bin/pip" install -q "maturin>=1.5,<2"
+}
 echo "setup: ok"

@@ -10,7 +10,11 @@
 #   6. model_export: ruff, and pytest (format round trips both ways, every
 #      bad-input case, PyTorch -> convert -> Rust parity per dtype, ONNX
 #      Runtime as a second oracle, the quantization report)
-#   7. a 30-second fuzz run of the weight-file parser (nightly + cargo-fuzz)
+#   7. the simulator's Python bindings: built with maturin, installed into
+#      the venv, ruff, pytest (shapes, auto-reset, bad inputs, and the same
+#      bytes as the Rust CLI for the same seed and commands)
+#   8. fuzz smoke runs (nightly + cargo-fuzz): the weight-file parser 30 s,
+#      the scenario-file decoders 20 s
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 step() { printf '\n==> %s\n' "$*"; }
@@ -53,13 +57,26 @@ step "model_export: ruff"
 step "model_export: pytest (parity with PyTorch and ONNX Runtime; figures printed)"
 (cd model_export && "$VENV/bin/python" -m pytest -q -s -p no:cacheprovider)
 
-step "fuzz smoke run (weight-file parser, 30 s)"
+step "simulator Python bindings: rustfmt, clippy, maturin build, ruff, pytest"
+cargo build -q --release --locked -p dreamflow-cli
+(cd tools/sim/python && cargo fmt -- --check && cargo clippy -q --release --locked -- -D warnings)
+rm -rf target/wheels-sim
+"$VENV/bin/maturin" build -q --release --locked -m tools/sim/python/Cargo.toml -i "$VENV/bin/python" -o target/wheels-sim
+"$VENV/bin/pip" install -q --force-reinstall --no-deps target/wheels-sim/dreamflow_sim-*.whl
+(cd tools/sim/python && "$VENV/bin/ruff" check . && "$VENV/bin/ruff" format --check . \
+  && DREAMFLOW_BIN="$(pwd)/../../../target/release/dreamflow" "$VENV/bin/python" -m pytest -q -s -p no:cacheprovider)
+
+step "fuzz smoke runs (weight-file parser 30 s, scenario-file decoders 20 s)"
 if rustup toolchain list | grep -q '^nightly' && command -v cargo-fuzz >/dev/null; then
   corpus=runtime/core/fuzz/corpus/weight_file
   mkdir -p "$corpus"
   cargo run -q --release -p dreamflow-cli -- fixture --size small --out "$corpus/small-f32.dfw" >/dev/null
   cargo run -q --release -p dreamflow-cli -- fixture --size small --dtype int8 --out "$corpus/small-int8.dfw" >/dev/null
   (cd runtime/core/fuzz && cargo +nightly fuzz run weight_file -- -max_total_time=30 -max_len=16384 2>&1 | tail -n 15)
+  corpus=tools/sim/fuzz/corpus/map_file
+  mkdir -p "$corpus"
+  cp tools/sim/scenarios/* "$corpus/"
+  (cd tools/sim/fuzz && cargo +nightly fuzz run map_file -- -max_total_time=20 -max_len=8192 2>&1 | tail -n 5)
 else
   echo "SKIP: fuzz smoke run needs the nightly toolchain and cargo-fuzz"
 fi

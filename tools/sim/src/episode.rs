@@ -1,7 +1,10 @@
 //! Episodes and metrics. Success: within 0.4 m of the goal within 20 s.
-//! `P_i` is the distance the robot travelled, `L_i` the shortest
-//! collision-free path; SPL is the mean of `S_i L_i / max(P_i, L_i)`; CR the
-//! mean number of collisions per episode (see `robot` for the count).
+//! `P_i` is the distance the robot travelled, `L_i` the shortest way to
+//! success: the planner's shortest collision-free path to the goal less the
+//! success radius (an episode ends on entering the radius, so the full
+//! path length would give every success an SPL of 1); SPL is the mean of
+//! `S_i L_i / max(P_i, L_i)`; CR the mean number of collisions per episode
+//! (see `robot` for the count).
 
 use crate::robot::{Robot, TrackingModel};
 use crate::scenario::Scenario;
@@ -20,7 +23,8 @@ pub struct EpisodeRecord {
     pub time_s: f32,
     /// Path travelled `P_i` (m).
     pub path: f32,
-    /// Shortest path `L_i` (m).
+    /// Shortest collision-free path to the goal (m); `L_i` is this less
+    /// [`SUCCESS_RADIUS`].
     pub shortest: f32,
     /// Collisions.
     pub collisions: u32,
@@ -91,8 +95,13 @@ pub fn metrics(records: &[EpisodeRecord]) -> (f32, f32, f32) {
     let spl = records
         .iter()
         .map(|r| {
+            let l = (r.shortest - SUCCESS_RADIUS).max(0.0);
             if r.success {
-                r.shortest / r.path.max(r.shortest)
+                if l > 0.0 {
+                    l / r.path.max(l)
+                } else {
+                    1.0
+                }
             } else {
                 0.0
             }

@@ -25,8 +25,23 @@ impl PathFollower {
     /// Follows `plan` with the defaults: 0.5 m look-ahead, 0.9 m/s, yaw
     /// gain 2.5 /s up to 1.5 rad/s.
     pub fn new(plan: &Plan) -> Self {
+        // Resample the legs every 0.1 m: the pursuit point then slides along
+        // the path instead of jumping from corner to corner.
+        let mut waypoints = vec![plan.waypoints[0]];
+        for w in plan.waypoints.windows(2) {
+            let n = ((w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / 0.1)
+                .ceil()
+                .max(1.0) as usize;
+            for k in 1..=n {
+                let t = k as f32 / n as f32;
+                waypoints.push([
+                    w[0][0] + (w[1][0] - w[0][0]) * t,
+                    w[0][1] + (w[1][1] - w[0][1]) * t,
+                ]);
+            }
+        }
         Self {
-            waypoints: plan.waypoints.clone(),
+            waypoints,
             next: 0,
             lookahead: 0.5,
             speed: 0.9,
@@ -65,6 +80,9 @@ impl PathFollower {
     }
 }
 
+/// Obstacle clearance (m) the baseline plans with where it can.
+pub const CLEARANCE: f32 = 0.4;
+
 /// Runs one episode of `scenario` with the baseline (robot noise from
 /// `seed`, steps of `dt`); returns its record and the poses, start included.
 /// None when the planner finds no path.
@@ -75,7 +93,12 @@ pub fn run_episode(
 ) -> Option<(crate::episode::EpisodeRecord, Vec<Pose>)> {
     let model = crate::robot::TrackingModel::default();
     let s = scenario.start;
-    let plan = crate::planner::plan(&scenario.world, &model, [s.x, s.y], scenario.goal)?;
+    // Keep clear of obstacles by a bit more than the half length where the
+    // map allows it, so the long body does not clip corners; else plan with
+    // the standard inflation.
+    let wide = crate::planner::free_mask_inflated(&scenario.world, &model, CLEARANCE);
+    let plan = crate::planner::plan_on(&scenario.world, &wide, [s.x, s.y], scenario.goal)
+        .or_else(|| crate::planner::plan(&scenario.world, &model, [s.x, s.y], scenario.goal))?;
     let mut follower = PathFollower::new(&plan);
     let mut episode = crate::episode::Episode::new(scenario.clone(), seed);
     let mut poses = vec![episode.robot.pose];

@@ -8,9 +8,14 @@ use crate::world::World;
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
-/// Free cells after inflation, row-major like the world.
+/// Free cells after inflation by the footprint's half width, row-major like
+/// the world.
 pub fn free_mask(world: &World, model: &TrackingModel) -> Vec<bool> {
-    let radius = model.footprint[1] / 2.0;
+    free_mask_inflated(world, model, model.footprint[1] / 2.0)
+}
+
+/// Free cells after inflating obstacles (and the border) by `radius` (m).
+pub fn free_mask_inflated(world: &World, model: &TrackingModel, radius: f32) -> Vec<bool> {
     let reach = (radius / world.resolution).ceil() as isize;
     let (rows, cols) = (world.rows as isize, world.cols as isize);
     let obstacle: Vec<bool> = world
@@ -63,13 +68,45 @@ pub fn shortest_path(
     plan(world, model, from, to).map(|p| p.length)
 }
 
-/// A shortest path on the grid.
+/// A shortest path: the 8-connected grid path, shortened by cutting every
+/// corner the free cells allow (the grid metric alone overestimates
+/// straight diagonal runs by up to 8%).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Plan {
-    /// Length (m), in the grid's metric (1 or sqrt 2 cells per step).
+    /// Length of the shortened path (m).
     pub length: f32,
-    /// Cell centres from the start's cell to the goal's cell (world, m).
+    /// Cell centres from the start's cell to the goal's cell (world, m);
+    /// consecutive ones see each other through free cells.
     pub waypoints: Vec<[f32; 2]>,
+}
+
+/// Whether the segment `a`-`b` stays in free cells (sampled every quarter
+/// cell).
+pub fn line_of_sight(world: &World, free: &[bool], a: [f32; 2], b: [f32; 2]) -> bool {
+    let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+    let n = (len / (world.resolution * 0.25)).ceil().max(1.0) as usize;
+    (0..=n).all(|k| {
+        let t = k as f32 / n as f32;
+        world
+            .cell(a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t)
+            .is_some_and(|(r, c)| free[r * world.cols + c])
+    })
+}
+
+/// Greedy string pulling: from each kept waypoint, jump to the farthest
+/// later one in sight.
+fn shortcut(world: &World, free: &[bool], path: &[[f32; 2]]) -> Vec<[f32; 2]> {
+    let mut out = vec![path[0]];
+    let mut i = 0;
+    while i + 1 < path.len() {
+        let j = (i + 1..path.len())
+            .rev()
+            .find(|&j| line_of_sight(world, free, path[i], path[j]))
+            .unwrap_or(i + 1);
+        out.push(path[j]);
+        i = j;
+    }
+    out
 }
 
 /// The shortest inflated-free path between two world points, or None.
@@ -109,10 +146,13 @@ pub fn plan_on(world: &World, free: &[bool], from: [f32; 2], to: [f32; 2]) -> Op
                 k = came_from[k];
             }
             waypoints.reverse();
-            return Some(Plan {
-                length: d as f32 / 1000.0 * world.resolution,
-                waypoints,
-            });
+            let waypoints = shortcut(world, free, &waypoints);
+            let length = waypoints
+                .windows(2)
+                .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]))
+                .sum();
+            let _grid_length = d;
+            return Some(Plan { length, waypoints });
         }
         if d > dist[i] {
             continue;
@@ -160,20 +200,20 @@ mod tests {
         assert!((l - 6.0).abs() < 1e-3, "{l}");
         w.set_box([3.9, 1.0], [4.1, 8.0], 1.0); // wall with a gap at y < 1
         let p = plan(&w, &m, [1.05, 4.05], [7.05, 4.05]).unwrap();
-        assert!(p.length > 8.0, "detour {}", p.length);
-        // The waypoints are 8-connected, free and add up to the length.
+        // Around the wall's end near (4, 0.9): two straight legs, shorter
+        // than the 8-connected grid path, longer than the straight line.
+        let legs = 2.95f32.hypot(3.2) * 2.0;
+        assert!(
+            p.length > legs && p.length < legs + 0.6,
+            "detour {}",
+            p.length
+        );
+        // Consecutive waypoints see each other through free cells.
         let free = free_mask(&w, &m);
-        let mut sum = 0.0;
         for pair in p.waypoints.windows(2) {
-            let d = (pair[1][0] - pair[0][0]).hypot(pair[1][1] - pair[0][1]);
-            assert!(d < 0.15, "steps are one cell");
-            sum += d;
+            assert!(line_of_sight(&w, &free, pair[0], pair[1]));
         }
-        for q in &p.waypoints {
-            let (r, c) = w.cell(q[0], q[1]).unwrap();
-            assert!(free[r * w.cols + c]);
-        }
-        assert!((sum - p.length).abs() < 1e-2, "{sum} vs {}", p.length);
+        assert!(p.waypoints.len() <= 5, "{:?}", p.waypoints);
         assert!(p.waypoints.iter().any(|q| q[1] < 1.0), "through the gap");
         w.set_box([3.9, 0.0], [4.1, 1.0], 1.0); // closed
         assert_eq!(shortest_path(&w, &m, [1.05, 4.05], [7.05, 4.05]), None);
