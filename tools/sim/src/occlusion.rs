@@ -19,9 +19,10 @@
 //!   shadow, skipping cells too low to hide anything: cheap when few
 //!   cells stand out (flat ground with some boxes);
 //! - [`Method::Prefixes`]: rays in nearby directions share their first
-//!   samples, so all rays form a prefix tree (about 3,400 nodes for the
-//!   30 x 20 map against 10,700 samples) whose running maxima are computed
-//!   once per step: bounded cost on any terrain (pits, rough ground);
+//!   samples, so all rays, as runs of consecutive samples in one cell, form
+//!   a prefix tree (2,056 nodes for the 30 x 20 map against 10,672
+//!   samples) whose running maxima are computed once per step: bounded
+//!   cost on any terrain (pits, rough ground);
 //! - [`Method::Auto`] picks the cheaper of the last two from a count of the
 //!   work each would do.
 
@@ -81,13 +82,16 @@ pub struct OcclusionTable {
     leaf: Vec<u32>,
 }
 
-/// A node of the prefix tree: its parent, the cell under its sample and
-/// `1 / s_k`.
+/// A node of the prefix tree: a run of consecutive samples of a ray in one
+/// cell: its parent, the cell, and the largest and smallest `1 / s_k` of
+/// the run (the run's largest `a / s_k` is `a * near` for `a >= 0`, else
+/// `a * far`, exactly, as f32 multiplication is monotonic).
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Node {
     parent: u32,
     cell: u32,
-    inv_s: f32,
+    near: f32,
+    far: f32,
 }
 
 /// Scratch space of one evaluation (reused across steps).
@@ -116,9 +120,10 @@ impl OcclusionTable {
         // renumbered breadth-first.
         let mut node_parent = vec![0u32];
         let mut node_cell = vec![0u32];
-        let mut node_inv_s = vec![0f32];
+        let mut node_near = vec![0f32];
+        let mut node_far = vec![0f32];
         let mut node_k = vec![0u32];
-        let mut children: HashMap<(u32, u32, u32), u32> = HashMap::new();
+        let mut children: HashMap<(u32, u32, u32, u32), u32> = HashMap::new();
         let mut leaf = Vec::with_capacity(cells);
         let mut pairs: Vec<Vec<Shadow>> = vec![Vec::new(); cells];
         for r in 0..spec.rows {
@@ -127,7 +132,9 @@ impl OcclusionTable {
                 let [x, y] = spec.cell_center(r, c);
                 let d = (x * x + y * y).sqrt();
                 inv_d.push(1.0 / d);
-                let mut node = 0u32;
+                // Runs of consecutive samples in one cell: (cell, first k,
+                // last k, near, far).
+                let mut runs: Vec<(u32, u32, u32, f32, f32)> = Vec::new();
                 let mut k = 1u32;
                 loop {
                     let s = k as f32 * delta;
@@ -138,14 +145,13 @@ impl OcclusionTable {
                     if let Some(o) = cell_of(f * x, f * y).filter(|&o| o != me) {
                         let inv_s = 1.0 / s;
                         samples.push((o as u32, inv_s));
-                        let next = node_parent.len() as u32;
-                        node = *children.entry((node, o as u32, k)).or_insert_with(|| {
-                            node_parent.push(node);
-                            node_cell.push(o as u32);
-                            node_inv_s.push(inv_s);
-                            node_k.push(k);
-                            next
-                        });
+                        match runs.last_mut() {
+                            Some(run) if run.0 == o as u32 && run.2 + 1 == k => {
+                                run.2 = k;
+                                run.4 = inv_s;
+                            }
+                            _ => runs.push((o as u32, k, k, inv_s, inv_s)),
+                        }
                         let list = &mut pairs[o];
                         match list.last_mut() {
                             Some(p) if p.target == me as u32 => p.far = inv_s,
@@ -157,6 +163,18 @@ impl OcclusionTable {
                         }
                     }
                     k += 1;
+                }
+                let mut node = 0u32;
+                for (o, k0, k1, near, far) in runs {
+                    let next = node_parent.len() as u32;
+                    node = *children.entry((node, o, k0, k1)).or_insert_with(|| {
+                        node_parent.push(node);
+                        node_cell.push(o);
+                        node_near.push(near);
+                        node_far.push(far);
+                        node_k.push(k0);
+                        next
+                    });
                 }
                 leaf.push(node);
                 ray_starts.push(samples.len() as u32);
@@ -173,7 +191,8 @@ impl OcclusionTable {
             .map(|&old| Node {
                 parent: new_index[node_parent[old] as usize],
                 cell: node_cell[old],
-                inv_s: node_inv_s[old],
+                near: node_near[old],
+                far: node_far[old],
             })
             .collect();
         let leaf = leaf.into_iter().map(|n| new_index[n as usize]).collect();
@@ -300,7 +319,8 @@ impl OcclusionTable {
         max.clear();
         max.resize(self.nodes.len(), f32::NEG_INFINITY);
         for (n, node) in self.nodes.iter().enumerate().skip(1) {
-            let v = a[node.cell as usize] * node.inv_s;
+            let a_o = a[node.cell as usize];
+            let v = a_o * if a_o >= 0.0 { node.near } else { node.far };
             let m = max[node.parent as usize];
             // Heights are finite: no NaN handling needed.
             max[n] = if v > m { v } else { m };

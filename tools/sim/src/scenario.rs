@@ -192,7 +192,7 @@ pub fn by_name(name: &str, seed: u64) -> Option<Scenario> {
     })
 }
 
-/// Hallway: an 8 m passage 0.5 m wide (the robot is 0.31 m wide) between
+/// Hallway: an 8 m passage 0.6 m (six cells) wide (the robot is 0.31 m wide) between
 /// 1 m walls; the goal is at its far end.
 pub fn hallway() -> Scenario {
     let mut w = World::flat(10.0, 4.0, 0.1);

@@ -245,13 +245,7 @@ pub fn sample_terrain(world: &World, pose: &Pose, spec: &MapSpec, out: &mut [f32
         rows: spec.rows,
         cols: spec.cols,
     };
-    let mut cells = out.iter_mut();
-    lattice.walk(world, pose, |h| {
-        if let Some(o) = cells.next() {
-            *o = h;
-        }
-        true
-    });
+    lattice.fill(world, pose, out);
 }
 
 /// Points `origin + r row_step + c col_step` of the body frame, for
@@ -270,11 +264,32 @@ pub struct Lattice {
     pub cols: usize,
 }
 
+/// Fixed-point world-grid coordinates of a lattice at a pose: per row, the
+/// coordinates of its first point; the step along a row.
+struct FixedLattice {
+    /// `(u, v)` of each row's first point, 48.16 fixed point, in cells.
+    row_starts: Vec<(i64, i64)>,
+    /// Step along a row.
+    du: i64,
+    dv: i64,
+    cols: u64,
+    rows: u64,
+}
+
+impl FixedLattice {
+    #[inline]
+    fn height(&self, world: &World, u: i64, v: i64) -> f32 {
+        let (wc, wr) = ((u >> FRAC_BITS) as u64, (v >> FRAC_BITS) as u64);
+        if wc < self.cols && wr < self.rows {
+            world.heights[(wr * self.cols + wc) as usize]
+        } else {
+            OUTSIDE_HEIGHT
+        }
+    }
+}
+
 impl Lattice {
-    /// Calls `f` with the terrain height under every point, in row-major
-    /// order, at the robot's `pose`; stops early when `f` returns false.
-    /// Returns whether it ran to the end.
-    pub fn walk(&self, world: &World, pose: &Pose, mut f: impl FnMut(f32) -> bool) -> bool {
+    fn fixed(&self, world: &World, pose: &Pose) -> FixedLattice {
         let one = (1u64 << FRAC_BITS) as f64;
         let fixed = |v: f64| -> i64 {
             let f = v * one;
@@ -290,27 +305,54 @@ impl Lattice {
         let inv = 1.0 / world.resolution as f64;
         let rot = |bx: f64, by: f64| (c * bx - s * by, s * bx + c * by);
         let (cx, cy) = rot(self.col_step[0] as f64, self.col_step[1] as f64);
-        let (du_col, dv_col) = (fixed(cx * inv), fixed(cy * inv));
-        let (cols, rows) = (world.cols as u64, world.rows as u64);
-        for r in 0..self.rows {
-            let (wx, wy) = rot(
-                self.origin[0] as f64 + r as f64 * self.row_step[0] as f64,
-                self.origin[1] as f64 + r as f64 * self.row_step[1] as f64,
-            );
-            let mut u = fixed((pose.x as f64 + wx - world.origin[0] as f64) * inv);
-            let mut v = fixed((pose.y as f64 + wy - world.origin[1] as f64) * inv);
+        let row_starts = (0..self.rows)
+            .map(|r| {
+                let (wx, wy) = rot(
+                    self.origin[0] as f64 + r as f64 * self.row_step[0] as f64,
+                    self.origin[1] as f64 + r as f64 * self.row_step[1] as f64,
+                );
+                (
+                    fixed((pose.x as f64 + wx - world.origin[0] as f64) * inv),
+                    fixed((pose.y as f64 + wy - world.origin[1] as f64) * inv),
+                )
+            })
+            .collect();
+        FixedLattice {
+            row_starts,
+            du: fixed(cx * inv),
+            dv: fixed(cy * inv),
+            cols: world.cols as u64,
+            rows: world.rows as u64,
+        }
+    }
+
+    /// Writes the terrain height under every point into `out` (row-major,
+    /// `rows * cols`), at the robot's `pose`.
+    pub fn fill(&self, world: &World, pose: &Pose, out: &mut [f32]) {
+        let f = self.fixed(world, pose);
+        for (row, &(u0, v0)) in out.chunks_exact_mut(self.cols).zip(&f.row_starts) {
+            let (mut u, mut v) = (u0, v0);
+            for o in row {
+                *o = f.height(world, u, v);
+                u = u.wrapping_add(f.du);
+                v = v.wrapping_add(f.dv);
+            }
+        }
+    }
+
+    /// Calls `f` with the terrain height under every point, in row-major
+    /// order, at the robot's `pose`; stops early when `f` returns false.
+    /// Returns whether it ran to the end.
+    pub fn walk(&self, world: &World, pose: &Pose, mut f: impl FnMut(f32) -> bool) -> bool {
+        let fl = self.fixed(world, pose);
+        for &(u0, v0) in &fl.row_starts {
+            let (mut u, mut v) = (u0, v0);
             for _ in 0..self.cols {
-                let (wc, wr) = ((u >> FRAC_BITS) as u64, (v >> FRAC_BITS) as u64);
-                let h = if wc < cols && wr < rows {
-                    world.heights[(wr * cols + wc) as usize]
-                } else {
-                    OUTSIDE_HEIGHT
-                };
-                if !f(h) {
+                if !f(fl.height(world, u, v)) {
                     return false;
                 }
-                u = u.wrapping_add(du_col);
-                v = v.wrapping_add(dv_col);
+                u = u.wrapping_add(fl.du);
+                v = v.wrapping_add(fl.dv);
             }
         }
         true
