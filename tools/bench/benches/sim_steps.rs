@@ -57,8 +57,9 @@ fn single(fast: bool, round: u64) -> f64 {
     STEPS as f64 / t0.elapsed().as_secs_f64()
 }
 
-/// A batch of 8 environments for STEPS env-steps in total; resets (new
-/// scenario, planner) included. Returns env-steps/s.
+/// A batch of 8 environments for STEPS env-steps in total; the resets of
+/// ended episodes (new scenario, planner) are included, the construction
+/// of the batch is not (training builds it once). Returns env-steps/s.
 fn batch(source: ScenarioSource, density: f32, round: u64) -> f64 {
     let envs = 8;
     let mut b = BatchEnv::new(BatchConfig {

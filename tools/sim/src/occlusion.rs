@@ -267,16 +267,21 @@ impl OcclusionTable {
             }
             Method::Shadows | Method::Prefixes | Method::Auto => {
                 let floor = heights.iter().fold(hs, |m, &h| m.min(h)) + SLACK - FLOOR_MARGIN;
-                let walk: usize = heights
-                    .iter()
-                    .enumerate()
-                    .filter(|&(_, &h)| h > floor)
-                    .map(|(o, _)| (self.shadow_starts[o + 1] - self.shadow_starts[o]) as usize)
-                    .sum();
+                // The shadow walk's work, counted up to the prefix tree's.
+                let budget = self.nodes();
+                let mut walk = 0usize;
+                for (o, &h) in heights.iter().enumerate() {
+                    if h > floor {
+                        walk += (self.shadow_starts[o + 1] - self.shadow_starts[o]) as usize;
+                        if walk > budget {
+                            break;
+                        }
+                    }
+                }
                 let use_shadows = match method {
                     Method::Shadows => true,
                     Method::Prefixes => false,
-                    _ => walk <= self.nodes(),
+                    _ => walk <= budget,
                 };
                 if use_shadows {
                     self.walk_shadows(heights, floor, a, hs, hidden);

@@ -327,15 +327,38 @@ impl Lattice {
     }
 
     /// Writes the terrain height under every point into `out` (row-major,
-    /// `rows * cols`), at the robot's `pose`.
+    /// `rows * cols`), at the robot's `pose`: the same values as
+    /// [`Self::walk`] (property-tested). A row whose two end points lie in
+    /// the world lies in it entirely (the world is convex), and is read
+    /// without per-point bounds tests.
     pub fn fill(&self, world: &World, pose: &Pose, out: &mut [f32]) {
         let f = self.fixed(world, pose);
+        let (du, dv) = (f.du, f.dv);
+        let (cols, rows) = (f.cols, f.rows);
+        let heights = &world.heights[..];
+        let last = self.cols.saturating_sub(1) as i64;
+        let inside = |u: i64, v: i64| {
+            ((u >> FRAC_BITS) as u64) < cols && ((v >> FRAC_BITS) as u64) < rows
+        };
         for (row, &(u0, v0)) in out.chunks_exact_mut(self.cols).zip(&f.row_starts) {
             let (mut u, mut v) = (u0, v0);
-            for o in row {
-                *o = f.height(world, u, v);
-                u = u.wrapping_add(f.du);
-                v = v.wrapping_add(f.dv);
+            let end = (
+                u0.wrapping_add(du.wrapping_mul(last)),
+                v0.wrapping_add(dv.wrapping_mul(last)),
+            );
+            if inside(u0, v0) && inside(end.0, end.1) {
+                for o in row {
+                    let (wc, wr) = ((u >> FRAC_BITS) as u64, (v >> FRAC_BITS) as u64);
+                    *o = heights[(wr * cols + wc) as usize];
+                    u = u.wrapping_add(du);
+                    v = v.wrapping_add(dv);
+                }
+            } else {
+                for o in row {
+                    *o = f.height(world, u, v);
+                    u = u.wrapping_add(du);
+                    v = v.wrapping_add(dv);
+                }
             }
         }
     }
@@ -366,6 +389,35 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(64))]
+        /// The row-wise fill gives the per-point walk's values, inside,
+        /// across and outside the world's edges.
+        #[test]
+        fn fill_equals_walk(
+            x in -8.0f32..16.0,
+            y in -8.0f32..16.0,
+            yaw in -7.0f32..7.0,
+        ) {
+            let mut w = World::flat(8.0, 6.0, 0.1);
+            for (k, h) in w.heights.iter_mut().enumerate() {
+                *h = (k % 97) as f32 * 0.01;
+            }
+            let pose = Pose { x, y, yaw };
+            let spec = MapSpec::EXTENDED;
+            let [x0, y0] = spec.cell_center(0, 0);
+            let lattice = Lattice {
+                origin: [x0, y0],
+                row_step: [spec.resolution, 0.0],
+                col_step: [0.0, spec.resolution],
+                rows: spec.rows,
+                cols: spec.cols,
+            };
+            let mut filled = vec![0f32; spec.cells()];
+            lattice.fill(&w, &pose, &mut filled);
+            let mut walked = Vec::new();
+            lattice.walk(&w, &pose, |h| { walked.push(h); true });
+            prop_assert_eq!(filled, walked);
+        }
+
         /// Fixed-point sampling picks the cell the plain f32 lookup picks,
         /// except where a sample point lies within 1e-3 cell of a grid
         /// line (where either cell is right), inside and outside the world.
