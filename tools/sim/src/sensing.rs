@@ -337,9 +337,8 @@ impl Lattice {
         let (cols, rows) = (f.cols, f.rows);
         let heights = &world.heights[..];
         let last = self.cols.saturating_sub(1) as i64;
-        let inside = |u: i64, v: i64| {
-            ((u >> FRAC_BITS) as u64) < cols && ((v >> FRAC_BITS) as u64) < rows
-        };
+        let inside =
+            |u: i64, v: i64| ((u >> FRAC_BITS) as u64) < cols && ((v >> FRAC_BITS) as u64) < rows;
         for (row, &(u0, v0)) in out.chunks_exact_mut(self.cols).zip(&f.row_starts) {
             let (mut u, mut v) = (u0, v0);
             let end = (
