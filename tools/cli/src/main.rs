@@ -25,6 +25,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 mod sim;
+mod sim_robot;
 mod stages;
 mod standin;
 
@@ -99,7 +100,8 @@ enum Command {
         #[arg(long)]
         kernels: Option<String>,
     },
-    /// Run the real-time loop against a kinematic robot stand-in, recording it.
+    /// Run the real-time loop against the simulated robot (or a kinematic
+    /// stand-in), recording it.
     Loop {
         /// Weight file; default: the paper-size int8 test fixture.
         #[arg(long)]
@@ -113,6 +115,20 @@ enum Command {
         /// Flight-recorder log to write.
         #[arg(long)]
         log: PathBuf,
+        /// Run against the simulator in this scenario (hallway, maze-easy,
+        /// maze-hard, training-<density>, pits-<density>) instead of the
+        /// kinematic stand-in.
+        #[arg(long)]
+        sim: Option<String>,
+        /// With --sim: a scenario file (YAML + image) instead of a name.
+        #[arg(long, requires = "sim")]
+        sim_file: Option<PathBuf>,
+        /// With --sim: seed of the scenario and of the simulator's noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// With --sim: top-view picture of the run (PNG).
+        #[arg(long, requires = "sim")]
+        png: Option<PathBuf>,
     },
     /// Replay a flight-recorder log and report the first divergence.
     Replay {
@@ -197,7 +213,21 @@ fn run(cmd: Command) -> Result<(), String> {
             config,
             seconds,
             log,
-        } => standin::run_loop(weights.as_deref(), config.as_deref(), seconds, &log),
+            sim,
+            sim_file,
+            seed,
+            png,
+        } => {
+            let sim = match sim {
+                Some(name) => Some(standin::SimTarget {
+                    scenario: sim::load_scenario(&sim_file, &name, seed)?,
+                    seed,
+                    png,
+                }),
+                None => None,
+            };
+            standin::run_loop(weights.as_deref(), config.as_deref(), seconds, &log, sim)
+        }
         Command::Replay { log, weights } => standin::replay(&log, weights.as_deref()),
         Command::Sim(cmd) => sim::run(cmd),
         Command::Stages {

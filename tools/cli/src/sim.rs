@@ -85,14 +85,16 @@ pub fn source(name: &str, seed: u64) -> Result<ScenarioSource, String> {
     })
 }
 
-fn load(file: &Option<PathBuf>, name: &str, seed: u64) -> Result<Scenario, String> {
+/// A scenario from a file, or by name.
+pub fn load_scenario(file: &Option<PathBuf>, name: &str, seed: u64) -> Result<Scenario, String> {
     match file {
         Some(f) => scenario::from_file(f, seed).map_err(|e| e.to_string()),
         None => named(name, seed),
     }
 }
 
-fn draw(s: &Scenario, poses: &[dreamflow_sim::Pose], out: &Path) -> Result<(), String> {
+/// Draws `poses` in scenario `s` to a PNG.
+pub fn draw(s: &Scenario, poses: &[dreamflow_sim::Pose], out: &Path) -> Result<(), String> {
     let model = TrackingModel::default();
     let mut v = TopView::new(&s.world, &model, 8);
     if let Some(p) = dreamflow_sim::planner::plan(&s.world, &model, [s.start.x, s.start.y], s.goal)
@@ -126,7 +128,7 @@ pub fn run(cmd: SimCommand) -> Result<(), String> {
         } => {
             let mut records = Vec::new();
             for k in 0..episodes.max(1) {
-                let s = load(&file, &scenario, seed + k)?;
+                let s = load_scenario(&file, &scenario, seed + k)?;
                 let (rec, poses) = run_episode(&s, seed + k, 0.02)
                     .ok_or_else(|| format!("{}: the planner finds no path", s.name))?;
                 println!(

@@ -1,10 +1,11 @@
-//! `dreamflow loop` and `dreamflow replay`: the real-time loop run against a
-//! kinematic stand-in for the robot (it tracks every command exactly, sees
-//! flat ground with unknown cells, and gets a goal 4 m ahead), recorded by
-//! the flight recorder; and the replay of such a log. The stand-in is for
-//! trying the loop without hardware; the simulator and the robot link are
-//! separate issues.
+//! `dreamflow loop` and `dreamflow replay`: the real-time loop run against
+//! the simulated robot (`--sim`, see `sim_robot`) or a kinematic stand-in
+//! (it tracks every command exactly, sees flat ground with unknown cells,
+//! and gets a goal 4 m ahead), recorded by the flight recorder; and the
+//! replay of such a log. Both are for trying the loop without hardware; the
+//! robot link is a separate issue.
 
+use crate::sim_robot::SimRobot;
 use dreamflow_control::config::Config;
 use dreamflow_control::controller::Controller;
 use dreamflow_control::messages::{Goal, HeightMap, Operator, RobotState, StepInputs};
@@ -12,10 +13,21 @@ use dreamflow_control::recorder::{record_len, LogHeader, Recorder, Timing};
 use dreamflow_control::replay;
 use dreamflow_control::rt::{apply_realtime, monotonic_ns, run_fixed_rate, LoopStats};
 use dreamflow_core::{Dtype, Policy, WeightFile};
+use dreamflow_sim::scenario::Scenario;
 use dreamflow_testkit::fixture::{paper_spec, FloatModel};
 use dreamflow_testkit::AlignedBuf;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
+
+/// Where `dreamflow loop --sim` runs.
+pub struct SimTarget {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// Seed of the simulator's noise.
+    pub seed: u64,
+    /// Top-view picture to write at the end.
+    pub png: Option<PathBuf>,
+}
 
 fn weights(path: Option<&Path>) -> Result<AlignedBuf, String> {
     match path {
@@ -32,6 +44,7 @@ pub fn run_loop(
     config: Option<&Path>,
     seconds: f64,
     log: &Path,
+    sim: Option<SimTarget>,
 ) -> Result<(), String> {
     let (cfg, cfg_text) = match config {
         Some(p) => {
@@ -89,6 +102,19 @@ pub fn run_loop(
     {
         *c = if i % 5 == 0 { f32::NAN } else { 0.0 };
     }
+    let geo = ctl.policy().config().map;
+    let png = sim.as_ref().and_then(|t| t.png.clone());
+    let mut robot = sim.map(|t| {
+        println!(
+            "simulator: scenario `{}`, start ({:.2}, {:.2}), goal ({:.2}, {:.2})",
+            t.scenario.name,
+            t.scenario.start.x,
+            t.scenario.start.y,
+            t.scenario.goal[0],
+            t.scenario.goal[1]
+        );
+        SimRobot::new(t.scenario, t.seed, &geo)
+    });
     let ticks = (seconds * cfg.rates.loop_hz).round() as u64;
     let mut stats = LoopStats::with_capacity(ticks as usize);
     let mut last = None;
@@ -99,20 +125,24 @@ pub fn run_loop(
         &mut stats,
         |tick, deadline, wake| {
             let t0 = monotonic_ns();
-            inputs.state = Some(RobotState {
-                stamp_ns: deadline,
-                base_lin_vel: [vel[0], vel[1], 0.0],
-                base_ang_vel: [0.0, 0.0, vel[2]],
-                projected_gravity: [0.0, 0.0, -1.0],
-                position: pos,
-                yaw,
-                ..Default::default()
-            });
-            inputs.goal = Some(Goal {
-                stamp_ns: deadline,
-                position: [4.0, 0.5],
-                id: 1,
-            });
+            if let Some(r) = robot.as_mut() {
+                r.inputs(deadline, &mut inputs);
+            } else {
+                inputs.state = Some(RobotState {
+                    stamp_ns: deadline,
+                    base_lin_vel: [vel[0], vel[1], 0.0],
+                    base_ang_vel: [0.0, 0.0, vel[2]],
+                    projected_gravity: [0.0, 0.0, -1.0],
+                    position: pos,
+                    yaw,
+                    ..Default::default()
+                });
+                inputs.goal = Some(Goal {
+                    stamp_ns: deadline,
+                    position: [4.0, 0.5],
+                    id: 1,
+                });
+            }
             inputs.restamp(deadline);
             let out = ctl.step(deadline, &inputs);
             let compute = (monotonic_ns() - t0) as u32;
@@ -125,11 +155,17 @@ pub fn run_loop(
                     compute_ns: compute,
                 },
             );
-            let (s, c) = yaw.sin_cos();
-            pos[0] += (c * out.command[0] - s * out.command[1]) * dt;
-            pos[1] += (s * out.command[0] + c * out.command[1]) * dt;
-            yaw += out.command[2] * dt;
-            vel = out.command;
+            if let Some(r) = robot.as_mut() {
+                r.apply(out.command, dt);
+                let p = r.poses.last().expect("start pose");
+                (pos, yaw) = ([p.x, p.y], p.yaw);
+            } else {
+                let (s, c) = yaw.sin_cos();
+                pos[0] += (c * out.command[0] - s * out.command[1]) * dt;
+                pos[1] += (s * out.command[0] + c * out.command[1]) * dt;
+                yaw += out.command[2] * dt;
+                vel = out.command;
+            }
             if tick % (cfg.rates.loop_hz as u64) == 0 {
                 println!(
                     "t {:>5.1} s  mode {:?}  cmd ({:+.3}, {:+.3}, {:+.3})  pos ({:+.2}, {:+.2})",
@@ -168,6 +204,29 @@ pub fn run_loop(
         "recorded {written} steps to {} ({dropped} dropped)",
         log.display()
     );
+    if let Some(r) = &robot {
+        match r.ended() {
+            Some(rec) => println!(
+                "simulator: episode ended: {} in {:.2} s, path {:.2} m, {} collisions",
+                if rec.success {
+                    "success"
+                } else {
+                    "failure (time limit)"
+                },
+                rec.time_s,
+                rec.path,
+                rec.collisions
+            ),
+            None => println!(
+                "simulator: episode still running after {seconds} s, {} collisions",
+                r.collisions()
+            ),
+        }
+        if let Some(out) = &png {
+            crate::sim::draw(r.scenario(), &r.poses, out)?;
+            println!("wrote {}", out.display());
+        }
+    }
     Ok(())
 }
 
