@@ -96,7 +96,7 @@ impl Sensor {
     ) {
         sample_terrain(world, pose, spec, out);
         if occlusion {
-            self.occlude(spec, out);
+            self.occlude(spec, out, Method::Auto);
         }
     }
 
@@ -125,13 +125,14 @@ impl Sensor {
             }
             None => sample_terrain(world, pose, ls, local),
         }
-        self.occlude(ls, local);
+        self.occlude(ls, local, Method::Auto);
     }
 
     /// The plain twin of [`Self::observe`]: both maps sampled point by
     /// point with [`World::height`] in f32, occlusion decided target by
-    /// target along each ray (the definition). Same noise stream; the
-    /// benchmark compares the two and the tests bound their difference.
+    /// target along each ray (the definition). Same noise stream: the
+    /// outputs are the same bits whenever the two samplings pick the same
+    /// cells (property-tested); the benchmark compares their speed.
     pub fn observe_reference(
         &mut self,
         world: &World,
@@ -143,17 +144,7 @@ impl Sensor {
         let (ls, es) = specs;
         sample_terrain_reference(world, pose, es, extended);
         sample_terrain_reference(world, pose, ls, local);
-        self.ensure_table(ls);
-        let table = self.table.as_ref().expect("built above");
-        self.hidden.resize(ls.cells(), false);
-        table.hidden(
-            local,
-            self.height,
-            Method::Reference,
-            &mut self.scratch,
-            &mut self.hidden,
-        );
-        self.add_noise(local);
+        self.occlude(ls, local, Method::Reference);
     }
 
     fn ensure_table(&mut self, spec: &MapSpec) {
@@ -176,7 +167,7 @@ impl Sensor {
     ///
     /// Occlusion uses the map's own cells as occluders (the definition and
     /// its evaluation are in [`crate::occlusion`]).
-    fn occlude(&mut self, spec: &MapSpec, out: &mut [f32]) {
+    fn occlude(&mut self, spec: &MapSpec, out: &mut [f32], method: Method) {
         self.ensure_table(spec);
         let table = self.table.as_ref().expect("built above");
         // Decide visibility on the clean heights first, then add noise.
@@ -184,7 +175,7 @@ impl Sensor {
         table.hidden(
             out,
             self.height,
-            Method::Auto,
+            method,
             &mut self.scratch,
             &mut self.hidden,
         );
@@ -388,6 +379,42 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(64))]
+        /// The fast observation equals its plain twin bit for bit whenever
+        /// the two samplings pick the same cells (they differ only within
+        /// 1e-3 cell of a grid line, tested below).
+        #[test]
+        fn observe_equals_its_plain_twin(
+            seed in any::<u64>(),
+            x in 1.0f32..7.0,
+            y in 1.0f32..7.0,
+            yaw in -3.2f32..3.2,
+        ) {
+            let mut w = World::flat(8.0, 8.0, 0.1);
+            let mut rng = SplitMix64::new(seed);
+            for _ in 0..12 {
+                let (bx, by) = (rng.uniform(0.0, 8.0), rng.uniform(0.0, 8.0));
+                let h = if rng.unit_f32() < 0.3 { -rng.uniform(0.2, 0.8) } else { rng.uniform(0.2, 1.2) };
+                w.set_box([bx, by], [bx + rng.uniform(0.1, 0.8), by + rng.uniform(0.1, 0.8)], h);
+            }
+            let pose = Pose { x, y, yaw };
+            let (ls, es) = (MapSpec::LOCAL, MapSpec::EXTENDED);
+            let clean = |f: fn(&World, &Pose, &MapSpec, &mut [f32]), spec: &MapSpec| {
+                let mut v = vec![0f32; spec.cells()];
+                f(&w, &pose, spec, &mut v);
+                v
+            };
+            prop_assume!(clean(sample_terrain, &es) == clean(sample_terrain_reference, &es));
+            prop_assume!(clean(sample_terrain, &ls) == clean(sample_terrain_reference, &ls));
+            let (mut a, mut b) = (Sensor::new(seed), Sensor::new(seed));
+            let (mut la, mut ea) = (vec![0f32; ls.cells()], vec![0f32; es.cells()]);
+            let (mut lb, mut eb) = (vec![0f32; ls.cells()], vec![0f32; es.cells()]);
+            a.observe(&w, &pose, (&ls, &es), &mut la, &mut ea);
+            b.observe_reference(&w, &pose, (&ls, &es), &mut lb, &mut eb);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            prop_assert_eq!(bits(&la), bits(&lb));
+            prop_assert_eq!(bits(&ea), bits(&eb));
+        }
+
         /// The row-wise fill gives the per-point walk's values, inside,
         /// across and outside the world's edges.
         #[test]
