@@ -72,11 +72,13 @@ if rustup toolchain list | grep -q '^nightly' && command -v cargo-fuzz >/dev/nul
   mkdir -p "$corpus"
   cargo run -q --release -p dreamflow-cli -- fixture --size small --out "$corpus/small-f32.dfw" >/dev/null
   cargo run -q --release -p dreamflow-cli -- fixture --size small --dtype int8 --out "$corpus/small-int8.dfw" >/dev/null
-  (cd runtime/core/fuzz && cargo +nightly fuzz run weight_file -- -max_total_time=30 -max_len=16384 2>&1 | tail -n 15)
+  # One target directory for both fuzz crates: libfuzzer is built once.
+  fuzz_target="$(pwd)/target/fuzz"
+  (cd runtime/core/fuzz && cargo +nightly fuzz run --target-dir "$fuzz_target" weight_file -- -max_total_time=30 -max_len=16384 2>&1 | tail -n 15)
   corpus=tools/sim/fuzz/corpus/map_file
   mkdir -p "$corpus"
   cp tools/sim/scenarios/* "$corpus/"
-  (cd tools/sim/fuzz && cargo +nightly fuzz run map_file -- -max_total_time=20 -max_len=8192 2>&1 | tail -n 5)
+  (cd tools/sim/fuzz && cargo +nightly fuzz run --target-dir "$fuzz_target" map_file -- -max_total_time=20 -max_len=8192 2>&1 | tail -n 5)
 else
   echo "SKIP: fuzz smoke run needs the nightly toolchain and cargo-fuzz"
 fi
