@@ -25,6 +25,9 @@ use std::time::Instant;
 
 const ROUNDS: usize = 7;
 const STEPS: usize = 4_000;
+/// Steps per environment in a batch round: past the 20 s (1,000-step)
+/// episode limit, so every environment resets at least once per round.
+const BATCH_STEPS: usize = 1_100;
 
 /// One robot in a training world, random commands; `fast` picks the
 /// observation path. Returns steps/s.
@@ -57,7 +60,7 @@ fn single(fast: bool, round: u64) -> f64 {
     STEPS as f64 / t0.elapsed().as_secs_f64()
 }
 
-/// A batch of 8 environments for STEPS env-steps in total; the resets of
+/// A batch of 8 environments for BATCH_STEPS steps each; the resets of
 /// ended episodes (new scenario, planner) are included, the construction
 /// of the batch is not (training builds it once). Returns env-steps/s.
 fn batch(source: ScenarioSource, density: f32, round: u64) -> f64 {
@@ -72,13 +75,15 @@ fn batch(source: ScenarioSource, density: f32, round: u64) -> f64 {
     let mut rng = SplitMix64::new(round);
     let mut cmds = vec![0f32; envs * 3];
     let t0 = Instant::now();
-    for k in 0..STEPS / envs {
+    for k in 0..BATCH_STEPS {
         if k % 50 == 0 {
             cmds.iter_mut().for_each(|c| *c = rng.uniform(-1.0, 1.0));
         }
         std::hint::black_box(b.step(&cmds));
     }
-    STEPS as f64 / t0.elapsed().as_secs_f64()
+    let rate = (BATCH_STEPS * envs) as f64 / t0.elapsed().as_secs_f64();
+    assert!(b.take_records().len() >= envs, "every environment reset");
+    rate
 }
 
 /// A named configuration: round number to steps/s.
@@ -123,9 +128,10 @@ fn main() {
     }
     let med: Vec<f64> = results.into_iter().map(median).collect();
     let mut table = format!(
-        "Measured on {} ({pin}), {ROUNDS} interleaved rounds of {STEPS} environment steps each; \
-         median round. A step: robot tracking and collision step, the 60 x 40 extended map, the \
-         occluded 30 x 20 local map (plus, in batches, episode bookkeeping, reward and resets).\n\n\
+        "Measured on {} ({pin}), {ROUNDS} interleaved rounds; median round. A round: {STEPS} steps \
+         of one robot, or {BATCH_STEPS} steps of each of 8 environments (every one resets at least \
+         once). A step: robot tracking and collision step, the 60 x 40 extended map, the occluded \
+         30 x 20 local map (plus, in batches, episode bookkeeping, reward and resets).\n\n\
          | configuration | steps/s | us/step | vs plain twin |\n|---|---:|---:|---:|\n",
         cpu_model()
     );

@@ -120,14 +120,14 @@ enum Command {
         /// kinematic stand-in.
         #[arg(long)]
         sim: Option<String>,
-        /// With --sim: a scenario file (YAML + image) instead of a name.
-        #[arg(long, requires = "sim")]
+        /// Run against the simulator in a scenario file (YAML + image).
+        #[arg(long, conflicts_with = "sim")]
         sim_file: Option<PathBuf>,
         /// With --sim: seed of the scenario and of the simulator's noise.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// With --sim: top-view picture of the run (PNG).
-        #[arg(long, requires = "sim")]
+        /// With --sim or --sim-file: top-view picture of the run (PNG).
+        #[arg(long)]
         png: Option<PathBuf>,
     },
     /// Replay a flight-recorder log and report the first divergence.
@@ -218,13 +218,16 @@ fn run(cmd: Command) -> Result<(), String> {
             seed,
             png,
         } => {
-            let sim = match sim {
-                Some(name) => Some(standin::SimTarget {
-                    scenario: sim::load_scenario(&sim_file, &name, seed)?,
+            let sim = if sim.is_some() || sim_file.is_some() {
+                Some(standin::SimTarget {
+                    scenario: sim::load_scenario(&sim_file, sim.as_deref().unwrap_or(""), seed)?,
                     seed,
                     png,
-                }),
-                None => None,
+                })
+            } else if png.is_some() {
+                return Err("--png needs --sim or --sim-file".into());
+            } else {
+                None
             };
             standin::run_loop(weights.as_deref(), config.as_deref(), seconds, &log, sim)
         }

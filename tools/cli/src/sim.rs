@@ -72,7 +72,10 @@ pub enum SimCommand {
 
 fn named(name: &str, seed: u64) -> Result<Scenario, String> {
     scenario::by_name(name, seed).ok_or_else(|| {
-        format!("unknown scenario `{name}` (hallway, maze-easy, maze-hard, training-<density>, pits-<density>)")
+        format!(
+            "unknown scenario `{name}` (hallway, maze-easy, maze-hard, training-<density>, pits-<density>; density 0..={})",
+            scenario::MAX_DENSITY
+        )
     })
 }
 
@@ -128,8 +131,8 @@ pub fn run(cmd: SimCommand) -> Result<(), String> {
         } => {
             let mut records = Vec::new();
             for k in 0..episodes.max(1) {
-                let s = load_scenario(&file, &scenario, seed + k)?;
-                let (rec, poses) = run_episode(&s, seed + k, 0.02)
+                let s = load_scenario(&file, &scenario, seed.wrapping_add(k))?;
+                let (rec, poses) = run_episode(&s, seed.wrapping_add(k), 0.02)
                     .ok_or_else(|| format!("{}: the planner finds no path", s.name))?;
                 println!(
                     "{}: {} in {:.2} s, path {:.2} m (shortest {:.2} m), {} collisions",
@@ -175,11 +178,18 @@ pub fn run(cmd: SimCommand) -> Result<(), String> {
         } => {
             let bytes =
                 std::fs::read(&commands).map_err(|e| format!("{}: {e}", commands.display()))?;
-            if envs == 0 || bytes.len() % (envs * 12) != 0 {
+            let step_bytes = envs.checked_mul(12).filter(|&b| b > 0);
+            if step_bytes.is_none_or(|b| bytes.len() % b != 0) {
                 return Err(format!(
                     "{}: {} bytes is not a whole number of steps of {envs} x 3 f32",
                     commands.display(),
                     bytes.len()
+                ));
+            }
+            if !(0.0..=scenario::MAX_DENSITY).contains(&density) {
+                return Err(format!(
+                    "--density {density} outside 0..={}",
+                    scenario::MAX_DENSITY
                 ));
             }
             let cmds: Vec<f32> = bytes

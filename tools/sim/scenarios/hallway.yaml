@@ -6,5 +6,5 @@ height_scale: 1
 height_offset: 0
 negate: 0
 name: hallway
-start: [0.5, 2, 0]
-goal: [9.5, 2]
+start: [0.5, 1.95, 0]
+goal: [9.5, 1.95]

@@ -37,7 +37,8 @@ pub struct BatchConfig {
     pub envs: usize,
     /// Seed of everything.
     pub seed: u64,
-    /// Obstacle density of generated scenarios (boxes per m^2).
+    /// Obstacle density of generated scenarios (boxes per m^2, up to
+    /// `scenario::MAX_DENSITY`).
     pub density: f32,
     /// Scenario source.
     pub source: ScenarioSource,
@@ -151,6 +152,8 @@ impl BatchEnv {
     /// A batch, every environment at the start of its first episode.
     pub fn new(config: BatchConfig) -> Self {
         assert!(config.envs > 0, "a batch needs at least one environment");
+        assert!(config.dt.is_finite() && config.dt > 0.0, "dt must be > 0");
+        Self::check_density(config.density);
         let envs = (0..config.envs)
             .map(|i| Self::start(&config, i, 0))
             .collect();
@@ -192,7 +195,16 @@ impl BatchEnv {
     /// Changes the density of the scenarios of episodes started from now on
     /// (a curriculum).
     pub fn set_density(&mut self, density: f32) {
+        Self::check_density(density);
         self.config.density = density;
+    }
+
+    fn check_density(density: f32) {
+        assert!(
+            (0.0..=scenario::MAX_DENSITY).contains(&density),
+            "density {density} outside 0..={}",
+            scenario::MAX_DENSITY
+        );
     }
 
     /// The outputs of the last step (or of the start).
@@ -301,11 +313,15 @@ mod tests {
             seed: 5,
             ..BatchConfig::default()
         };
-        let (a, _) = run(cfg.clone(), 50);
-        let (b, _) = run(cfg.clone(), 50);
+        // 1,100 steps: past the 20 s limit, so every environment resets
+        // (new scenario, new seeds) at least once.
+        let (a, ra) = run(cfg.clone(), 1100);
+        let (b, rb) = run(cfg.clone(), 1100);
+        assert!(ra.len() >= 3, "every env reset: {ra:?}");
         assert_eq!(a, b);
+        assert_eq!(ra, rb);
         let (c, _) = run(BatchConfig { seed: 6, ..cfg }, 50);
-        assert_ne!(a, c);
+        assert_ne!(a[..c.len()], c[..]);
         let b = BatchEnv::new(BatchConfig {
             envs: 2,
             ..BatchConfig::default()

@@ -163,13 +163,14 @@ pub struct ElevationMapper {
 }
 
 impl ElevationMapper {
-    /// A `size`-cell map at `resolution` around `pose`, noise from `seed`.
-    pub fn new(size: [usize; 2], resolution: f32, pose: &Pose, seed: u64) -> Self {
+    /// A `size`-cell map at `resolution` around `pose` in `world`, noise
+    /// from `seed`. The map's cell corners lie on the lattice of
+    /// `resolution` through the world's origin (so at the world's own
+    /// resolution its cells are the world's cells), for even sizes.
+    pub fn new(world: &World, size: [usize; 2], resolution: f32, pose: &Pose, seed: u64) -> Self {
         let mut map = GridMap::new(size, resolution, [0.0, 0.0]);
-        // Cell centres on the world lattice of `resolution`: the centre of
-        // an even-sized map sits on a cell corner.
-        let snap = |x: f32| (x / resolution).round() * resolution;
-        map.position = [snap(pose.x), snap(pose.y)];
+        let snap = |x: f32, o: f32| o + ((x - o) / resolution).round() * resolution;
+        map.position = [snap(pose.x, world.origin[0]), snap(pose.y, world.origin[1])];
         Self {
             map,
             noise: 0.01,

@@ -6,7 +6,7 @@
 //! image: maze.png            # relative to this file; PNG (8/16-bit) or PGM (P5)
 //! resolution: 0.1            # m per pixel
 //! origin: [0.0, 0.0, 0.0]    # world x, y (m) of the lower-left pixel's corner; yaw must be 0
-//! height_scale: 1.0          # m between pixel value 0 and the full-scale value (255 or 65535)
+//! height_scale: 1.0          # m between pixel value 0 and full scale (255, 65535 or the PGM maxval)
 //! height_offset: 0.0         # height (m) of pixel value 0
 //! negate: 0                  # 1: read value v as full-scale - v (a ROS occupancy image)
 //! name: maze-easy            # optional; default: the file's stem
@@ -24,6 +24,14 @@ use std::path::{Path, PathBuf};
 
 /// Largest accepted image side (pixels): bounds the memory a file can ask for.
 pub const MAX_SIDE: u32 = 4096;
+
+/// Largest accepted pixel count (a 2048 x 2048 image): bounds the planner's
+/// work on a loaded world.
+pub const MAX_PIXELS: u64 = 1 << 22;
+
+/// Largest accepted `|height_scale|` and `|height_offset|` (m): every
+/// height stays finite.
+pub const MAX_HEIGHT: f32 = 100.0;
 
 /// Everything that can be wrong with a scenario file.
 #[derive(Debug)]
@@ -93,9 +101,10 @@ impl fmt::Display for ImageError {
             Self::UnsupportedPng(e) => write!(f, "unsupported PNG: {e}"),
             Self::Pgm(e) => write!(f, "PGM: {e}"),
             Self::Empty => write!(f, "the image has no pixels"),
-            Self::TooLarge { width, height } => {
-                write!(f, "{width} x {height} pixels exceeds {MAX_SIDE} per side")
-            }
+            Self::TooLarge { width, height } => write!(
+                f,
+                "{width} x {height} pixels exceeds {MAX_SIDE} per side or {MAX_PIXELS} in all"
+            ),
         }
     }
 }
@@ -239,12 +248,28 @@ impl MapMeta {
                 reason: "empty path".into(),
             });
         }
+        let bounded = |key: &'static str, v: f64| -> Result<f32, MapFileError> {
+            let f = finite(key, v)?;
+            if f.abs() > MAX_HEIGHT {
+                return Err(MapFileError::Field {
+                    key,
+                    reason: format!("|{f}| m exceeds {MAX_HEIGHT} m"),
+                });
+            }
+            Ok(f)
+        };
+        if origin[0].abs() > 1e6 || origin[1].abs() > 1e6 {
+            return Err(MapFileError::Field {
+                key: "origin",
+                reason: "farther than 1000 km from 0".into(),
+            });
+        }
         Ok(Self {
             image: raw.image,
             resolution,
             origin: [origin[0], origin[1]],
-            height_scale: finite("height_scale", raw.height_scale)?,
-            height_offset: finite("height_offset", raw.height_offset)?,
+            height_scale: bounded("height_scale", raw.height_scale)?,
+            height_offset: bounded("height_offset", raw.height_offset)?,
             negate: raw.negate == 1,
             name: raw.name,
             start,
@@ -265,7 +290,12 @@ impl MapMeta {
             self.negate as u8
         );
         if let Some(n) = &self.name {
-            s += &format!("name: {n}\n");
+            // A YAML string scalar, quoted as needed.
+            let quoted = serde_yaml_ng::to_string(n).unwrap_or_else(|_| format!("{n:?}"));
+            s += &format!("name: {}", quoted);
+            if !s.ends_with('\n') {
+                s.push('\n');
+            }
         }
         if let (Some(st), Some(g)) = (self.start, self.goal) {
             s += &format!(
@@ -284,7 +314,7 @@ pub struct GrayImage {
     pub width: u32,
     /// Height (pixels).
     pub height: u32,
-    /// Full-scale value: 255 or 65535.
+    /// Full-scale value: 255 or 65535 for PNG, the maxval for PGM.
     pub full_scale: u16,
     /// `height` rows of `width` values.
     pub pixels: Vec<u16>,
@@ -294,7 +324,7 @@ fn check_size(width: u32, height: u32) -> Result<(), ImageError> {
     if width == 0 || height == 0 {
         return Err(ImageError::Empty);
     }
-    if width > MAX_SIDE || height > MAX_SIDE {
+    if width > MAX_SIDE || height > MAX_SIDE || width as u64 * height as u64 > MAX_PIXELS {
         return Err(ImageError::TooLarge { width, height });
     }
     Ok(())
@@ -466,6 +496,27 @@ pub fn world_from(meta: &MapMeta, image: &GrayImage) -> World {
     }
 }
 
+/// Heights are relative to the ground plane at 0 m: a world where fewer
+/// than a tenth of the cells are ground (|h| within `obstacle_height`) has
+/// its floor elsewhere, which is refused with a hint at `height_offset`.
+pub fn check_ground(world: &World, obstacle_height: f32) -> Result<(), MapFileError> {
+    let ground = world
+        .heights
+        .iter()
+        .filter(|h| h.abs() <= obstacle_height)
+        .count();
+    if ground * 10 < world.heights.len() {
+        return Err(MapFileError::Field {
+            key: "height_offset",
+            reason: format!(
+                "only {ground} of {} cells are within {obstacle_height} m of 0: heights are relative to the ground plane at 0 m",
+                world.heights.len()
+            ),
+        });
+    }
+    Ok(())
+}
+
 fn read(path: &Path) -> Result<Vec<u8>, MapFileError> {
     std::fs::read(path).map_err(|source| MapFileError::Io {
         path: path.into(),
@@ -569,6 +620,13 @@ mod tests {
         // A ROS occupancy map's extra keys are accepted.
         let ros = format!("{YAML}occupied_thresh: 0.65\nfree_thresh: 0.196\nmode: trinary\n");
         assert!(MapMeta::from_yaml(&ros).is_ok());
+        let e = MapMeta::from_yaml(&YAML.replace("height_scale: 2.0", "height_scale: 1e30"))
+            .unwrap_err();
+        assert!(e.to_string().contains("'height_scale'"), "{e}");
+        // Names that need quoting survive the round trip.
+        let mut named = m.clone();
+        named.name = Some("a: b # c".into());
+        assert_eq!(MapMeta::from_yaml(&named.to_yaml()).unwrap(), named);
     }
 
     #[test]
@@ -601,6 +659,13 @@ mod tests {
             Err(ImageError::TooLarge {
                 width: 5000,
                 height: 2
+            })
+        );
+        assert_eq!(
+            decode_image(b"P5 4096 4096 255\n"),
+            Err(ImageError::TooLarge {
+                width: 4096,
+                height: 4096
             })
         );
         assert_eq!(decode_image(b"GIF89a"), Err(ImageError::UnknownFormat));

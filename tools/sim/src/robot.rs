@@ -1,14 +1,15 @@
 //! The Go2-sized robot: a pose, a body velocity that tracks the commanded
-//! one through a model of the locomotion controller (first-order lag,
-//! acceleration limits, seeded noise), and an oriented rectangular
-//! footprint that may not overlap an obstacle cell. A blocked motion does
-//! not happen (no penetration): the robot keeps its pose (or slides along
-//! one world axis, or only turns), its velocity drops to zero, and a
-//! collision is counted when contact begins. Contact ends once the
-//! footprint grown by half a cell is clear, so pushing on a wall counts
-//! once (the CR of the paper: collisions per episode).
+//! one through a model of the locomotion controller (speed limits,
+//! first-order lag, acceleration limits, seeded noise), and an oriented
+//! rectangular footprint that may not overlap an obstacle cell (an exact
+//! rectangle-square overlap test). A step moves in sub-steps of at most
+//! half a cell; a blocked motion does not happen (no penetration): the
+//! robot keeps its pose (or slides along one world axis, or only turns),
+//! its velocity drops to zero, and a collision is counted when contact
+//! begins. Contact ends once the footprint grown by half a cell is clear,
+//! so pushing on a wall counts once (the CR of the paper: collisions per
+//! episode).
 
-use crate::sensing::Lattice;
 use crate::world::World;
 use dreamflow_testkit::rng::SplitMix64;
 
@@ -40,6 +41,9 @@ pub struct TrackingModel {
     pub footprint: [f32; 2],
     /// Terrain steps higher than this (or pits deeper) are obstacles (m).
     pub obstacle_height: f32,
+    /// Largest trackable `|vx|, |vy|, |wz|` (m/s, m/s, rad/s): commands are
+    /// clamped to these before tracking.
+    pub max_speed: [f32; 3],
 }
 
 impl Default for TrackingModel {
@@ -52,6 +56,7 @@ impl Default for TrackingModel {
             noise_rel: 0.05,
             footprint: [0.70, 0.31],
             obstacle_height: 0.15,
+            max_speed: [1.5, 1.0, 2.0],
         }
     }
 }
@@ -85,10 +90,11 @@ impl Robot {
         }
     }
 
-    /// Whether the footprint at `pose` overlaps an obstacle: sample points
-    /// on a grid of at most half a cell inside the rectangle and on its
-    /// border; a point in a cell whose |height| exceeds the obstacle height
-    /// (or outside the world) is an overlap.
+    /// Whether the footprint at `pose` overlaps an obstacle cell (a cell
+    /// whose |height| exceeds the obstacle height, or any cell outside the
+    /// world): an exact separating-axis test of the oriented rectangle
+    /// against each obstacle square under its bounding box. Touching is
+    /// not overlapping.
     pub fn collides(world: &World, model: &TrackingModel, pose: &Pose) -> bool {
         Self::collides_with_margin(world, model, pose, 0.0)
     }
@@ -100,29 +106,57 @@ impl Robot {
         pose: &Pose,
         margin: f32,
     ) -> bool {
-        let [len, wid] = [
-            model.footprint[0] + 2.0 * margin,
-            model.footprint[1] + 2.0 * margin,
-        ];
-        let step = world.resolution * 0.5;
-        let nx = (len / step).ceil() as usize;
-        let ny = (wid / step).ceil() as usize;
-        let lattice = Lattice {
-            origin: [-len / 2.0, -wid / 2.0],
-            row_step: [len / nx as f32, 0.0],
-            col_step: [0.0, wid / ny as f32],
-            rows: nx + 1,
-            cols: ny + 1,
-        };
-        let limit = model.obstacle_height;
-        !lattice.walk(world, pose, |h| h.abs() <= limit)
+        let a = model.footprint[0] / 2.0 + margin;
+        let b = model.footprint[1] / 2.0 + margin;
+        let (s, c) = pose.yaw.sin_cos();
+        let (ac, as_) = (c.abs(), s.abs());
+        // Half extents of the rectangle's axis-aligned bounding box.
+        let ex = a * ac + b * as_;
+        let ey = a * as_ + b * ac;
+        let res = world.resolution;
+        let h = res / 2.0;
+        let to_cell = |v: f32, o: f32| ((v - o) / res).floor();
+        let (c0, c1) = (
+            to_cell(pose.x - ex, world.origin[0]),
+            to_cell(pose.x + ex, world.origin[0]),
+        );
+        let (r0, r1) = (
+            to_cell(pose.y - ey, world.origin[1]),
+            to_cell(pose.y + ey, world.origin[1]),
+        );
+        if !(c0.is_finite() && c1.is_finite() && r0.is_finite() && r1.is_finite()) {
+            return true;
+        }
+        let (cols, rows) = (world.cols as i64, world.rows as i64);
+        for r in r0 as i64..=r1 as i64 {
+            for col in c0 as i64..=c1 as i64 {
+                let inside = (0..rows).contains(&r) && (0..cols).contains(&col);
+                let obstacle = !inside
+                    || world.heights[(r * cols + col) as usize].abs() > model.obstacle_height;
+                if !obstacle {
+                    continue;
+                }
+                // Separating axes: world x, world y, body x, body y.
+                let dx = world.origin[0] + (col as f32 + 0.5) * res - pose.x;
+                let dy = world.origin[1] + (r as f32 + 0.5) * res - pose.y;
+                let separated = dx.abs() >= h + ex
+                    || dy.abs() >= h + ey
+                    || (c * dx + s * dy).abs() >= a + h * (ac + as_)
+                    || (-s * dx + c * dy).abs() >= b + h * (ac + as_);
+                if !separated {
+                    return true;
+                }
+            }
+        }
+        false
     }
 
     fn noise(&mut self) -> f32 {
         (self.rng.unit_f32() * 2.0 - 1.0) * self.model.noise_rel
     }
 
-    /// Advances by `dt` under the body-velocity command `cmd`.
+    /// Advances by `dt` under the body-velocity command `cmd` (non-finite
+    /// components count as 0; each is clamped to the model's speed limit).
     pub fn step(&mut self, world: &World, cmd: [f32; 3], dt: f32) {
         let m = self.model;
         for (i, (tau, acc)) in [
@@ -134,43 +168,62 @@ impl Robot {
         .enumerate()
         {
             let target = if cmd[i].is_finite() { cmd[i] } else { 0.0 };
+            let target = target.clamp(-m.max_speed[i], m.max_speed[i]);
             let dv = (target - self.vel[i]) * (1.0 - (-dt / tau).exp());
             self.vel[i] += dv.clamp(-acc * dt, acc * dt);
         }
-        let real = [
+        let mut real = [
             self.vel[0] * (1.0 + self.noise()),
             self.vel[1] * (1.0 + self.noise()),
             self.vel[2] * (1.0 + self.noise()),
         ];
-        let (s, c) = self.pose.yaw.sin_cos();
-        let dx = (c * real[0] - s * real[1]) * dt;
-        let dy = (s * real[0] + c * real[1]) * dt;
-        let yaw = self.pose.yaw + real[2] * dt;
-        let full = Pose {
-            x: self.pose.x + dx,
-            y: self.pose.y + dy,
-            yaw,
-        };
-        // Try the full motion, then sliding along world x or y alone, then
-        // turning in place; a blocked part of the motion does not happen.
-        let candidates = [
-            full,
-            Pose {
-                y: self.pose.y,
-                ..full
-            },
-            Pose {
-                x: self.pose.x,
-                ..full
-            },
-            Pose { yaw, ..self.pose },
-        ];
-        let free = candidates
-            .iter()
-            .position(|p| !Self::collides(world, &m, p));
-        let blocked = free != Some(0);
-        if let Some(k) = free {
-            self.pose = candidates[k];
+        // Sub-steps: no point of the footprint moves more than half a cell
+        // in one, so no obstacle cell can be jumped over.
+        let reach = (m.footprint[0].hypot(m.footprint[1])) / 2.0;
+        let travel = (real[0].hypot(real[1]) + real[2].abs() * reach) * dt;
+        let n = ((travel / (world.resolution * 0.5)).ceil() as usize).clamp(1, 1000);
+        let h = dt / n as f32;
+        let (mut blocked, mut turn_blocked) = (false, false);
+        for _ in 0..n {
+            let (s, c) = self.pose.yaw.sin_cos();
+            let dx = (c * real[0] - s * real[1]) * h;
+            let dy = (s * real[0] + c * real[1]) * h;
+            let yaw = wrap_angle(self.pose.yaw + real[2] * h);
+            let full = Pose {
+                x: self.pose.x + dx,
+                y: self.pose.y + dy,
+                yaw,
+            };
+            // Try the full motion, then sliding along world x or y alone,
+            // then turning in place; a blocked part does not happen.
+            let candidates = [
+                full,
+                Pose {
+                    y: self.pose.y,
+                    ..full
+                },
+                Pose {
+                    x: self.pose.x,
+                    ..full
+                },
+                Pose { yaw, ..self.pose },
+            ];
+            let free = candidates
+                .iter()
+                .position(|p| !Self::collides(world, &m, p));
+            if let Some(k) = free {
+                self.pose = candidates[k];
+            }
+            if free != Some(0) {
+                blocked = true;
+                // The rest of the step keeps only what was not blocked.
+                real[0] = 0.0;
+                real[1] = 0.0;
+                if free.is_none() {
+                    real[2] = 0.0;
+                    turn_blocked = true;
+                }
+            }
         }
         if blocked {
             if !self.in_contact {
@@ -178,7 +231,7 @@ impl Robot {
             }
             self.vel[0] = 0.0;
             self.vel[1] = 0.0;
-            if free.is_none() {
+            if turn_blocked {
                 self.vel[2] = 0.0;
             }
         }
@@ -188,5 +241,20 @@ impl Robot {
         self.in_contact = blocked
             || (self.in_contact
                 && Self::collides_with_margin(world, &m, &self.pose, world.resolution * 0.5));
+    }
+}
+
+/// `a` wrapped to `(-pi, pi]`.
+pub fn wrap_angle(a: f32) -> f32 {
+    use std::f32::consts::{PI, TAU};
+    if a > PI || a <= -PI {
+        let w = a - TAU * ((a + PI) / TAU).floor();
+        if w <= -PI {
+            w + TAU
+        } else {
+            w
+        }
+    } else {
+        a
     }
 }

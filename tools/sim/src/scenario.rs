@@ -80,12 +80,23 @@ pub fn sample_start_goal(
     None
 }
 
+/// Highest obstacle density the generators accept (boxes per m^2).
+pub const MAX_DENSITY: f32 = 1.0;
+
+/// World redraws before a generator gives up (a panic: unreachable for
+/// densities up to [`MAX_DENSITY`] in practice, tested up to it).
+const MAX_REDRAWS: usize = 1000;
+
 /// A training world: `density` boxes per square metre (curriculum: 0.05 to
 /// 0.5), sizes 0.2-1.0 m, heights 0.3-1.0 m; start and goal at least 3 m
 /// apart, both free, connected (the world is redrawn until they are).
 pub fn training(seed: u64, density: f32) -> Scenario {
+    assert!(
+        (0.0..=MAX_DENSITY).contains(&density),
+        "density {density} outside 0..={MAX_DENSITY} boxes per m^2"
+    );
     let mut rng = SplitMix64::new(seed);
-    loop {
+    for _ in 0..MAX_REDRAWS {
         let mut w = World::flat(8.0, 8.0, 0.1);
         let n = (density * 64.0).round() as usize;
         for _ in 0..n {
@@ -107,6 +118,7 @@ pub fn training(seed: u64, density: f32) -> Scenario {
             };
         }
     }
+    panic!("no connected start and goal in {MAX_REDRAWS} training worlds of density {density}")
 }
 
 /// A scenario from a file (`map_file`): the YAML's start and goal, or,
@@ -115,6 +127,7 @@ pub fn training(seed: u64, density: f32) -> Scenario {
 /// or in collision, the goal is outside, or the planner finds no path.
 pub fn from_file(path: &std::path::Path, seed: u64) -> Result<Scenario, MapFileError> {
     let (meta, world) = map_file::load(path)?;
+    map_file::check_ground(&world, TrackingModel::default().obstacle_height)?;
     let name = meta.name.clone().unwrap_or_else(|| {
         path.file_stem()
             .map(|s| s.to_string_lossy().into_owned())
@@ -173,9 +186,15 @@ pub fn to_file(scenario: &Scenario, path: &std::path::Path) -> Result<(), MapFil
 }
 
 /// The named scenarios: `hallway`, `maze-easy`, `maze-hard`,
-/// `training-<density>` and `pits-<density>` (seeded by `seed`).
+/// `training-<density>` and `pits-<density>` (seeded by `seed`; density
+/// up to [`MAX_DENSITY`]).
 pub fn by_name(name: &str, seed: u64) -> Option<Scenario> {
-    let density = |prefix: &str| name.strip_prefix(prefix)?.parse::<f32>().ok();
+    let density = |prefix: &str| {
+        name.strip_prefix(prefix)?
+            .parse::<f32>()
+            .ok()
+            .filter(|d| (0.0..=MAX_DENSITY).contains(d))
+    };
     Some(match name {
         "hallway" => hallway(),
         "maze-easy" => maze_easy(),
@@ -192,21 +211,22 @@ pub fn by_name(name: &str, seed: u64) -> Option<Scenario> {
     })
 }
 
-/// Hallway: an 8 m passage 0.6 m (six cells) wide (the robot is 0.31 m wide) between
+/// Hallway: an 8 m passage 0.5 m (five cells) wide, the narrowest the
+/// planner's inflation passes (the robot is 0.31 m wide), between
 /// 1 m walls; the goal is at its far end.
 pub fn hallway() -> Scenario {
     let mut w = World::flat(10.0, 4.0, 0.1);
-    w.set_box([1.0, 0.0], [9.0, 1.74], 1.0);
-    w.set_box([1.0, 2.26], [9.0, 4.0], 1.0);
+    w.set_box([1.0, 0.0], [9.0, 1.69], 1.0);
+    w.set_box([1.0, 2.21], [9.0, 4.0], 1.0);
     finish(
         "hallway",
         w,
         Pose {
             x: 0.5,
-            y: 2.0,
+            y: 1.95,
             yaw: 0.0,
         },
-        [9.5, 2.0],
+        [9.5, 1.95],
     )
     .expect("hallway is solvable")
 }
@@ -247,7 +267,7 @@ pub fn maze_easy() -> Scenario {
 
 /// Maze Hard: the goal lies 4.5 m east of the start, behind two walls: the
 /// way leads up the start corridor, down the middle one past its dead end
-/// and under the second wall (about 13 m).
+/// and under the second wall (9.5 m).
 pub fn maze_hard() -> Scenario {
     finish(
         "maze-hard",
@@ -265,27 +285,34 @@ pub fn maze_hard() -> Scenario {
 /// Out of distribution: a training world of `density` with pits
 /// (0.3-0.8 m deep, 0.3-1.0 m wide) instead of boxes for half the obstacles.
 pub fn pits(seed: u64, density: f32) -> Scenario {
-    let mut s = training(seed, density / 2.0);
-    let mut rng = SplitMix64::new(seed ^ 0x9E37);
     let n = (density / 2.0 * 64.0).round() as usize;
-    for _ in 0..100 {
-        let mut w = s.world.clone();
-        for _ in 0..n {
-            let (x, y) = (rng.uniform(0.0, 8.0), rng.uniform(0.0, 8.0));
-            let size = rng.uniform(0.3, 1.0);
-            w.set_box(
-                [x - size / 2.0, y - size / 2.0],
-                [x + size / 2.0, y + size / 2.0],
-                -rng.uniform(0.3, 0.8),
-            );
-        }
-        let start_free = !crate::robot::Robot::collides(&w, &TrackingModel::default(), &s.start);
-        if start_free {
-            if let Some(ok) = finish(&format!("pits-{seed}-d{density}"), w, s.start, s.goal) {
-                s = ok;
-                return s;
+    // A training world of half the density (the first from `seed`, then
+    // further ones), dug with pits until start and goal stay connected.
+    for base in 0..MAX_REDRAWS as u64 {
+        let s = training(
+            seed.wrapping_add(base.wrapping_mul(0x9E37_79B9)),
+            density / 2.0,
+        );
+        let mut rng = SplitMix64::new(seed ^ 0x9E37 ^ base.wrapping_mul(0xA5A5));
+        for _ in 0..100 {
+            let mut w = s.world.clone();
+            for _ in 0..n {
+                let (x, y) = (rng.uniform(0.0, 8.0), rng.uniform(0.0, 8.0));
+                let size = rng.uniform(0.3, 1.0);
+                w.set_box(
+                    [x - size / 2.0, y - size / 2.0],
+                    [x + size / 2.0, y + size / 2.0],
+                    -rng.uniform(0.3, 0.8),
+                );
+            }
+            let start_free =
+                !crate::robot::Robot::collides(&w, &TrackingModel::default(), &s.start);
+            if start_free {
+                if let Some(ok) = finish(&format!("pits-{seed}-d{density}"), w, s.start, s.goal) {
+                    return ok;
+                }
             }
         }
     }
-    s
+    panic!("no connected start and goal in pit worlds of density {density}")
 }

@@ -96,7 +96,7 @@ impl Sensor {
     ) {
         sample_terrain(world, pose, spec, out);
         if occlusion {
-            self.occlude(spec, out, Method::Auto);
+            self.occlude(world, pose, spec, out, Method::Auto);
         }
     }
 
@@ -125,7 +125,7 @@ impl Sensor {
             }
             None => sample_terrain(world, pose, ls, local),
         }
-        self.occlude(ls, local, Method::Auto);
+        self.occlude(world, pose, ls, local, Method::Auto);
     }
 
     /// The plain twin of [`Self::observe`]: both maps sampled point by
@@ -144,7 +144,7 @@ impl Sensor {
         let (ls, es) = specs;
         sample_terrain_reference(world, pose, es, extended);
         sample_terrain_reference(world, pose, ls, local);
-        self.occlude(ls, local, Method::Reference);
+        self.occlude(world, pose, ls, local, Method::Reference);
     }
 
     fn ensure_table(&mut self, spec: &MapSpec) {
@@ -167,18 +167,21 @@ impl Sensor {
     ///
     /// Occlusion uses the map's own cells as occluders (the definition and
     /// its evaluation are in [`crate::occlusion`]).
-    fn occlude(&mut self, spec: &MapSpec, out: &mut [f32], method: Method) {
+    fn occlude(
+        &mut self,
+        world: &World,
+        pose: &Pose,
+        spec: &MapSpec,
+        out: &mut [f32],
+        method: Method,
+    ) {
+        // The LiDAR rides `height` above the ground under the robot.
+        let hs = world.height(pose.x, pose.y) + self.height;
         self.ensure_table(spec);
         let table = self.table.as_ref().expect("built above");
         // Decide visibility on the clean heights first, then add noise.
         self.hidden.resize(spec.cells(), false);
-        table.hidden(
-            out,
-            self.height,
-            method,
-            &mut self.scratch,
-            &mut self.hidden,
-        );
+        table.hidden(out, hs, method, &mut self.scratch, &mut self.hidden);
         self.add_noise(out);
     }
 }

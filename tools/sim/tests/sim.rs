@@ -22,12 +22,41 @@ fn boxes_world(boxes: &[(f32, f32, f32, f32, f32)]) -> World {
     w
 }
 
+/// The deepest penetration an independent check finds: points on a 5 mm
+/// grid over the footprint shrunk by 2 mm, each looked up in the world
+/// (outside the world counts as an obstacle). Any overlap deeper than about
+/// 6 mm puts one of them in an obstacle cell.
+fn penetrates(w: &World, model: &TrackingModel, p: &Pose) -> bool {
+    let (s, c) = p.yaw.sin_cos();
+    let (a, b) = (
+        model.footprint[0] / 2.0 - 0.002,
+        model.footprint[1] / 2.0 - 0.002,
+    );
+    let (nx, ny) = (
+        (2.0 * a / 0.005).ceil() as i32,
+        (2.0 * b / 0.005).ceil() as i32,
+    );
+    (0..=nx).any(|i| {
+        (0..=ny).any(|j| {
+            let bx = -a + 2.0 * a * i as f32 / nx as f32;
+            let by = -b + 2.0 * b * j as f32 / ny as f32;
+            let (x, y) = (p.x + c * bx - s * by, p.y + s * bx + c * by);
+            w.cell(x, y)
+                .is_none_or(|(r, col)| w.heights[r * w.cols + col].abs() > model.obstacle_height)
+        })
+    })
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(48))]
+    /// Random worlds and commands, steps of 0.02 s and of up to 0.5 s (a
+    /// step moves at most half a cell at a time), checked independently of
+    /// the simulator's own collision test.
     #[test]
     fn no_penetration_ever(
         boxes in proptest::collection::vec((0.3f32..7.7, 0.3f32..7.7, 0.1f32..1.5, 0.1f32..1.5, prop_oneof![0.2f32..1.0, -1.0f32..-0.2]), 0..30),
-        cmds in proptest::collection::vec((-1.5f32..1.5, -1.0f32..1.0, -2.0f32..2.0), 1..40),
+        cmds in proptest::collection::vec((-3.0f32..3.0, -2.0f32..2.0, -4.0f32..4.0), 1..40),
+        dt in prop_oneof![Just(0.02f32), 0.001f32..0.5],
         seed in 0u64..1000,
     ) {
         let w = boxes_world(&boxes);
@@ -36,9 +65,32 @@ proptest! {
         prop_assert!(!Robot::collides(&w, &model, &r.pose));
         for (vx, vy, wz) in cmds {
             for _ in 0..10 {
-                r.step(&w, [vx, vy, wz], 0.02);
-                prop_assert!(!Robot::collides(&w, &model, &r.pose), "penetrated at {:?}", r.pose);
+                r.step(&w, [vx, vy, wz], dt);
+                prop_assert!(!penetrates(&w, &model, &r.pose), "penetrated at {:?}", r.pose);
+                prop_assert!(r.pose.yaw > -std::f32::consts::PI && r.pose.yaw <= std::f32::consts::PI);
             }
+        }
+    }
+
+    /// The exact overlap test agrees with dense sampling: a pose the
+    /// sampling finds inside an obstacle collides, and a pose whose
+    /// footprint grown by 1 cm samples clear does not.
+    #[test]
+    fn exact_overlap_test_agrees_with_dense_sampling(
+        boxes in proptest::collection::vec((0.3f32..7.7, 0.3f32..7.7, 0.1f32..1.5, 0.1f32..1.5, 0.2f32..1.0), 1..30),
+        x in 0.5f32..7.5,
+        y in 0.5f32..7.5,
+        yaw in -3.2f32..3.2,
+    ) {
+        let w = boxes_world(&boxes);
+        let model = TrackingModel::default();
+        let p = Pose { x, y, yaw };
+        if penetrates(&w, &model, &p) {
+            prop_assert!(Robot::collides(&w, &model, &p));
+        }
+        let grown = TrackingModel { footprint: [model.footprint[0] + 0.02, model.footprint[1] + 0.02], ..model };
+        if !penetrates(&w, &grown, &p) {
+            prop_assert!(!Robot::collides(&w, &model, &p));
         }
     }
 }
@@ -180,6 +232,11 @@ fn generated_scenarios_are_solvable() {
     for seed in 0..12 {
         all.push(training(seed, 0.05 + 0.04 * seed as f32));
         all.push(pits(seed, 0.2));
+    }
+    // Up to the highest density the generators accept.
+    for seed in 0..4 {
+        all.push(training(seed, dreamflow_sim::scenario::MAX_DENSITY));
+        all.push(pits(seed, dreamflow_sim::scenario::MAX_DENSITY));
     }
     for s in &all {
         let l = shortest_path(&s.world, &model, [s.start.x, s.start.y], s.goal)
@@ -339,7 +396,7 @@ fn grid_map_output_holds_the_seen_terrain_in_grid_map_layout() {
         3,
     );
     let mut sensor = Sensor::new(4);
-    let mut mapper = ElevationMapper::new([40, 40], 0.1, &robot.pose, 5);
+    let mut mapper = ElevationMapper::new(&w, [40, 40], 0.1, &robot.pose, 5);
     let mut local = vec![0f32; MapSpec::LOCAL.cells()];
     let mut starts = std::collections::HashSet::new();
     for _ in 0..150 {

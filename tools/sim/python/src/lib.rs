@@ -1,8 +1,8 @@
 //! Python bindings of `dreamflow-sim` (module `dreamflow_sim._native`,
 //! wrapped by the `dreamflow_sim` package): the batched environments with
 //! numpy arrays in and out, scenario files, and the constants of the map
-//! layout. The arrays are copies; the simulation itself runs in Rust with
-//! the GIL released.
+//! layout. The arrays are copies; stepping runs in Rust with the GIL
+//! released (construction, which generates or loads scenarios, holds it).
 
 use dreamflow_sim::batch::{
     BatchConfig, BatchEnv as RustBatch, Outputs, ScenarioSource, STATE_LEN,
@@ -29,6 +29,17 @@ fn source(name: &str, seed: u64, file: Option<&str>) -> PyResult<ScenarioSource>
             ))
         })?),
     })
+}
+
+fn check_density(density: f32) -> PyResult<()> {
+    if (0.0..=scenario::MAX_DENSITY).contains(&density) {
+        Ok(())
+    } else {
+        Err(PyValueError::new_err(format!(
+            "density {density} outside 0..={} boxes per m^2",
+            scenario::MAX_DENSITY
+        )))
+    }
 }
 
 /// N environments stepped together (see `docs/simulator.md`).
@@ -78,9 +89,10 @@ impl BatchEnv {
         if envs == 0 {
             return Err(PyValueError::new_err("envs must be at least 1"));
         }
-        if !(dt.is_finite() && dt > 0.0 && density.is_finite() && density >= 0.0) {
-            return Err(PyValueError::new_err("dt must be > 0 and density >= 0"));
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(PyValueError::new_err("dt must be > 0"));
         }
+        check_density(density)?;
         let src = self::source(source, seed, file)?;
         Ok(Self {
             inner: RustBatch::new(BatchConfig {
@@ -132,9 +144,7 @@ impl BatchEnv {
 
     /// Sets the obstacle density of episodes started from now on.
     fn set_density(&mut self, density: f32) -> PyResult<()> {
-        if !(density.is_finite() && density >= 0.0) {
-            return Err(PyValueError::new_err("density must be >= 0"));
-        }
+        check_density(density)?;
         self.inner.set_density(density);
         Ok(())
     }

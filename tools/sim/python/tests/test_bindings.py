@@ -30,12 +30,17 @@ def commands(steps: int, envs: int, seed: int) -> np.ndarray:
     return rng.uniform(-1.0, 1.0, size=(steps, envs, 3)).astype(np.float32)
 
 
-def run_python(envs, seed, cmds, **kw) -> bytes:
+def run_python(envs, seed, cmds, count_resets=False, **kw):
+    """The trace bytes (and, with count_resets, the number of resets)."""
     env = ds.BatchEnv(envs, seed, **kw)
     out = [ds.trace_bytes(env.observations())]
+    resets = 0
     for c in cmds:
-        out.append(ds.trace_bytes(env.step(np.ascontiguousarray(c))))
-    return b"".join(out)
+        o = env.step(np.ascontiguousarray(c))
+        resets += int(o["done"].sum())
+        out.append(ds.trace_bytes(o))
+    data = b"".join(out)
+    return (data, resets) if count_resets else data
 
 
 def test_shapes_types_and_occlusion():
@@ -58,9 +63,14 @@ def test_same_seed_same_bits_and_seed_matters():
     assert a != run_python(4, 12, cmds)
 
 
-@pytest.mark.parametrize("source", ["training", "pits", "maze-hard"])
-def test_python_matches_the_rust_cli_bit_for_bit(tmp_path, source):
-    envs, seed, steps = 4, 7, 300
+@pytest.mark.parametrize(
+    "source,steps",
+    # 1,100 steps pass the 20 s limit: every environment resets (new
+    # scenario, new seeds) within the trace.
+    [("training", 1100), ("pits", 300), ("maze-hard", 300)],
+)
+def test_python_matches_the_rust_cli_bit_for_bit(tmp_path, source, steps):
+    envs, seed = 4, 7
     cmds = commands(steps, envs, 5)
     cmd_file = tmp_path / "cmds.f32"
     cmd_file.write_bytes(cmds.astype("<f4").tobytes())
@@ -87,10 +97,15 @@ def test_python_matches_the_rust_cli_bit_for_bit(tmp_path, source):
         capture_output=True,
     )
     rust = out.read_bytes()
-    py = run_python(envs, seed, cmds, density=0.3, source=source)
+    py, resets = run_python(envs, seed, cmds, density=0.3, source=source, count_resets=True)
+    if steps > 1000:
+        assert resets >= envs, f"only {resets} resets"
     assert len(py) == len(rust)
     assert py == rust
-    print(f"\n{source}: {steps} steps x {envs} envs, {len(py)} bytes identical in Rust and Python")
+    print(
+        f"\n{source}: {steps} steps x {envs} envs, {resets} resets, "
+        f"{len(py)} bytes identical in Rust and Python"
+    )
 
 
 def test_auto_reset_and_records():
@@ -123,6 +138,10 @@ def test_bad_inputs_raise():
         ds.BatchEnv(1, 0, source="nowhere")
     with pytest.raises(ValueError, match="envs"):
         ds.BatchEnv(0, 0)
+    with pytest.raises(ValueError, match="density"):
+        ds.BatchEnv(1, 0, density=5.0)
+    with pytest.raises(ValueError, match="density"):
+        env.set_density(-0.1)
     with pytest.raises(ValueError, match="No such file"):
         ds.BatchEnv(1, 0, file=str(ROOT / "no-such.yaml"))
 
