@@ -82,7 +82,9 @@ fn batch(source: ScenarioSource, density: f32, round: u64) -> f64 {
         std::hint::black_box(b.step(&cmds));
     }
     let rate = (BATCH_STEPS * envs) as f64 / t0.elapsed().as_secs_f64();
-    assert!(b.take_records().len() >= envs, "every environment reset");
+    let reset: std::collections::BTreeSet<usize> =
+        b.take_records().iter().map(|(i, _)| *i).collect();
+    assert_eq!(reset.len(), envs, "every environment reset");
     rate
 }
 

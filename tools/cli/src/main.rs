@@ -123,7 +123,8 @@ enum Command {
         /// Run against the simulator in a scenario file (YAML + image).
         #[arg(long, conflicts_with = "sim")]
         sim_file: Option<PathBuf>,
-        /// With --sim: seed of the scenario and of the simulator's noise.
+        /// With --sim or --sim-file: seed of the scenario and of the
+        /// simulator's noise.
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// With --sim or --sim-file: top-view picture of the run (PNG).

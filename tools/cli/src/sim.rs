@@ -178,6 +178,12 @@ pub fn run(cmd: SimCommand) -> Result<(), String> {
         } => {
             let bytes =
                 std::fs::read(&commands).map_err(|e| format!("{}: {e}", commands.display()))?;
+            if !(1..=dreamflow_sim::batch::MAX_ENVS).contains(&envs) {
+                return Err(format!(
+                    "--envs {envs} outside 1..={}",
+                    dreamflow_sim::batch::MAX_ENVS
+                ));
+            }
             let step_bytes = envs.checked_mul(12).filter(|&b| b > 0);
             if step_bytes.is_none_or(|b| bytes.len() % b != 0) {
                 return Err(format!(

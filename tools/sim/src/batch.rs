@@ -19,6 +19,13 @@ use dreamflow_testkit::rng::SplitMix64;
 /// tracked body velocity, the goal in the body frame).
 pub const STATE_LEN: usize = 8;
 
+/// Most environments in one batch.
+pub const MAX_ENVS: usize = 1 << 16;
+
+/// Longest step (s): within it, a step's sub-steps keep every footprint
+/// point to half a cell per sub-step at any accepted world resolution.
+pub const MAX_DT: f32 = 1.0;
+
 /// Where the episodes' scenarios come from.
 #[derive(Clone, Debug, PartialEq)]
 pub enum ScenarioSource {
@@ -42,7 +49,7 @@ pub struct BatchConfig {
     pub density: f32,
     /// Scenario source.
     pub source: ScenarioSource,
-    /// Step (s): the policy period, 50 Hz by default.
+    /// Step (s, up to [`MAX_DT`]): the policy period, 50 Hz by default.
     pub dt: f32,
     /// Occlude the extended map too (a study option; off for the CFM's
     /// ground truth).
@@ -151,8 +158,14 @@ fn derive(seed: u64, env: usize, episode: u64, tag: u64) -> u64 {
 impl BatchEnv {
     /// A batch, every environment at the start of its first episode.
     pub fn new(config: BatchConfig) -> Self {
-        assert!(config.envs > 0, "a batch needs at least one environment");
-        assert!(config.dt.is_finite() && config.dt > 0.0, "dt must be > 0");
+        assert!(
+            (1..=MAX_ENVS).contains(&config.envs),
+            "a batch has 1 to {MAX_ENVS} environments"
+        );
+        assert!(
+            config.dt > 0.0 && config.dt <= MAX_DT,
+            "dt must be in (0, {MAX_DT}] s"
+        );
         Self::check_density(config.density);
         let envs = (0..config.envs)
             .map(|i| Self::start(&config, i, 0))
@@ -317,7 +330,8 @@ mod tests {
         // (new scenario, new seeds) at least once.
         let (a, ra) = run(cfg.clone(), 1100);
         let (b, rb) = run(cfg.clone(), 1100);
-        assert!(ra.len() >= 3, "every env reset: {ra:?}");
+        let reset: std::collections::BTreeSet<usize> = ra.iter().map(|(i, _)| *i).collect();
+        assert_eq!(reset.len(), 3, "every env reset: {ra:?}");
         assert_eq!(a, b);
         assert_eq!(ra, rb);
         let (c, _) = run(BatchConfig { seed: 6, ..cfg }, 50);

@@ -4,7 +4,7 @@
 //!
 //! ```yaml
 //! image: maze.png            # relative to this file; PNG (8/16-bit) or PGM (P5)
-//! resolution: 0.1            # m per pixel
+//! resolution: 0.1            # m per pixel (0.01 to 1)
 //! origin: [0.0, 0.0, 0.0]    # world x, y (m) of the lower-left pixel's corner; yaw must be 0
 //! height_scale: 1.0          # m between pixel value 0 and full scale (255, 65535 or the PGM maxval)
 //! height_offset: 0.0         # height (m) of pixel value 0
@@ -28,6 +28,9 @@ pub const MAX_SIDE: u32 = 4096;
 /// Largest accepted pixel count (a 2048 x 2048 image): bounds the planner's
 /// work on a loaded world.
 pub const MAX_PIXELS: u64 = 1 << 22;
+
+/// Largest accepted `|origin|` per axis (m).
+pub const MAX_ORIGIN: f32 = 1000.0;
 
 /// Largest accepted `|height_scale|` and `|height_offset|` (m): every
 /// height stays finite.
@@ -211,10 +214,10 @@ impl MapMeta {
         let raw: RawMeta =
             serde_yaml_ng::from_str(text).map_err(|e| MapFileError::Yaml(e.to_string()))?;
         let resolution = finite("resolution", raw.resolution)?;
-        if !(0.005..=10.0).contains(&resolution) {
+        if !(0.01..=1.0).contains(&resolution) {
             return Err(MapFileError::Field {
                 key: "resolution",
-                reason: format!("{resolution} m is outside 0.005..=10"),
+                reason: format!("{resolution} m is outside 0.01..=1"),
             });
         }
         let origin: [f32; 3] = vector("origin", &raw.origin)?;
@@ -258,10 +261,11 @@ impl MapMeta {
             }
             Ok(f)
         };
-        if origin[0].abs() > 1e6 || origin[1].abs() > 1e6 {
+        // f32 poses stay exact to well under a millimetre this close to 0.
+        if origin[0].abs() > MAX_ORIGIN || origin[1].abs() > MAX_ORIGIN {
             return Err(MapFileError::Field {
                 key: "origin",
-                reason: "farther than 1000 km from 0".into(),
+                reason: format!("farther than {MAX_ORIGIN} m from 0"),
             });
         }
         Ok(Self {

@@ -81,7 +81,10 @@ impl Robot {
     /// A robot at rest at `pose`, noise drawn from `seed`.
     pub fn new(pose: Pose, model: TrackingModel, seed: u64) -> Self {
         Self {
-            pose,
+            pose: Pose {
+                yaw: wrap_angle(pose.yaw),
+                ..pose
+            },
             vel: [0.0; 3],
             model,
             collisions: 0,
@@ -106,6 +109,10 @@ impl Robot {
         pose: &Pose,
         margin: f32,
     ) -> bool {
+        // A centre outside the world is in the outside wall.
+        if world.cell(pose.x, pose.y).is_none() {
+            return true;
+        }
         let a = model.footprint[0] / 2.0 + margin;
         let b = model.footprint[1] / 2.0 + margin;
         let (s, c) = pose.yaw.sin_cos();
@@ -247,14 +254,63 @@ impl Robot {
 /// `a` wrapped to `(-pi, pi]`.
 pub fn wrap_angle(a: f32) -> f32 {
     use std::f32::consts::{PI, TAU};
-    if a > PI || a <= -PI {
-        let w = a - TAU * ((a + PI) / TAU).floor();
-        if w <= -PI {
-            w + TAU
-        } else {
-            w
+    if a > -PI && a <= PI {
+        return a;
+    }
+    // The f32 remainder is exact, so this holds for any finite angle.
+    let mut w = a % TAU;
+    if w > PI {
+        w -= TAU;
+    } else if w <= -PI {
+        w += TAU;
+    }
+    w
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f32::consts::PI;
+
+    #[test]
+    fn angles_wrap_into_the_half_open_interval() {
+        for a in [
+            0.0, PI, -PI, 3.2, -3.2, 7.0, -7.0, 1e5, -1e5, 1e30, -1e30, 123.456,
+        ] {
+            let w = wrap_angle(a);
+            assert!(w > -PI && w <= PI, "{a} -> {w}");
+            if a.abs() < 1e4 {
+                let turns = (a - w) / std::f32::consts::TAU;
+                assert!((turns - turns.round()).abs() < 1e-3, "{a} -> {w}");
+            }
         }
-    } else {
-        a
+        assert_eq!(wrap_angle(-PI), PI);
+    }
+
+    #[test]
+    fn long_steps_do_not_jump_thin_walls() {
+        // A wall one cell thick; a 1 s step at full speed moves 1.5 m,
+        // which lands beyond the wall without sub-steps.
+        let mut w = World::flat(8.0, 4.0, 0.1);
+        w.set_box([4.0, 0.0], [4.09, 4.0], 1.0);
+        let mut r = Robot::new(
+            Pose {
+                x: 3.0,
+                y: 2.0,
+                yaw: 0.0,
+            },
+            TrackingModel::default(),
+            1,
+        );
+        for _ in 0..20 {
+            r.step(&w, [1.5, 0.0, 0.0], 1.0);
+        }
+        assert!(
+            r.pose.x < 4.0 - 0.35,
+            "stayed in front of the wall: {:?}",
+            r.pose
+        );
+        assert!(r.pose.x > 3.5, "and got close to it: {:?}", r.pose);
+        assert!(r.collisions >= 1);
     }
 }

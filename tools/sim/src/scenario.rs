@@ -83,13 +83,26 @@ pub fn sample_start_goal(
 /// Highest obstacle density the generators accept (boxes per m^2).
 pub const MAX_DENSITY: f32 = 1.0;
 
-/// World redraws before a generator gives up (a panic: unreachable for
-/// densities up to [`MAX_DENSITY`] in practice, tested up to it).
+/// World redraws before a generator lowers the density by 10% (never
+/// reached for the densities tested, up to [`MAX_DENSITY`]).
 const MAX_REDRAWS: usize = 1000;
+
+/// Training worlds a pit world is tried on before the density is lowered.
+const PIT_BASES: u64 = 20;
+
+/// The next density down: 10% lower, 0 below 0.01 boxes per m^2.
+fn lower(density: f32) -> f32 {
+    if density < 0.01 {
+        0.0
+    } else {
+        density * 0.9
+    }
+}
 
 /// A training world: `density` boxes per square metre (curriculum: 0.05 to
 /// 0.5), sizes 0.2-1.0 m, heights 0.3-1.0 m; start and goal at least 3 m
-/// apart, both free, connected (the world is redrawn until they are).
+/// apart, both free, connected (the world is redrawn until they are; after
+/// 1,000 redraws the density is lowered by 10%).
 pub fn training(seed: u64, density: f32) -> Scenario {
     assert!(
         (0.0..=MAX_DENSITY).contains(&density),
@@ -118,7 +131,9 @@ pub fn training(seed: u64, density: f32) -> Scenario {
             };
         }
     }
-    panic!("no connected start and goal in {MAX_REDRAWS} training worlds of density {density}")
+    // Too dense to connect a start and a goal: lower the density by 10%
+    // (an empty world always succeeds), so the generator never fails.
+    training(seed, lower(density))
 }
 
 /// A scenario from a file (`map_file`): the YAML's start and goal, or,
@@ -288,7 +303,7 @@ pub fn pits(seed: u64, density: f32) -> Scenario {
     let n = (density / 2.0 * 64.0).round() as usize;
     // A training world of half the density (the first from `seed`, then
     // further ones), dug with pits until start and goal stay connected.
-    for base in 0..MAX_REDRAWS as u64 {
+    for base in 0..PIT_BASES {
         let s = training(
             seed.wrapping_add(base.wrapping_mul(0x9E37_79B9)),
             density / 2.0,
@@ -314,5 +329,6 @@ pub fn pits(seed: u64, density: f32) -> Scenario {
             }
         }
     }
-    panic!("no connected start and goal in pit worlds of density {density}")
+    // As for `training`: lower the density by 10%.
+    pits(seed, lower(density))
 }

@@ -1,7 +1,8 @@
 //! The terrain: a height grid (m) over the world plane, row-major with row
 //! `r` along +y and column `c` along +x, cell `(r, c)` centred at
-//! `origin + ((c + 0.5) res, (r + 0.5) res)`. Outside the grid is an
-//! infinitely high wall, so the robot cannot leave it.
+//! `origin + ((c + 0.5) res, (r + 0.5) res)`. Outside the grid is a wall:
+//! 10 m high in the maps, an obstacle for collisions, so the robot cannot
+//! leave the grid.
 
 /// A rectangular height grid.
 #[derive(Clone, Debug, PartialEq)]

@@ -49,14 +49,14 @@ fn penetrates(w: &World, model: &TrackingModel, p: &Pose) -> bool {
 
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(48))]
-    /// Random worlds and commands, steps of 0.02 s and of up to 0.5 s (a
+    /// Random worlds and commands, steps of 0.02 s and of up to 1 s (a
     /// step moves at most half a cell at a time), checked independently of
     /// the simulator's own collision test.
     #[test]
     fn no_penetration_ever(
         boxes in proptest::collection::vec((0.3f32..7.7, 0.3f32..7.7, 0.1f32..1.5, 0.1f32..1.5, prop_oneof![0.2f32..1.0, -1.0f32..-0.2]), 0..30),
         cmds in proptest::collection::vec((-3.0f32..3.0, -2.0f32..2.0, -4.0f32..4.0), 1..40),
-        dt in prop_oneof![Just(0.02f32), 0.001f32..0.5],
+        dt in prop_oneof![Just(0.02f32), 0.001f32..1.0],
         seed in 0u64..1000,
     ) {
         let w = boxes_world(&boxes);

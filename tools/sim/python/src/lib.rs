@@ -5,7 +5,7 @@
 //! released (construction, which generates or loads scenarios, holds it).
 
 use dreamflow_sim::batch::{
-    BatchConfig, BatchEnv as RustBatch, Outputs, ScenarioSource, STATE_LEN,
+    BatchConfig, BatchEnv as RustBatch, Outputs, ScenarioSource, MAX_DT, MAX_ENVS, STATE_LEN,
 };
 use dreamflow_sim::scenario;
 use dreamflow_sim::MapSpec;
@@ -86,11 +86,15 @@ impl BatchEnv {
         occlude_extended: bool,
         file: Option<&str>,
     ) -> PyResult<Self> {
-        if envs == 0 {
-            return Err(PyValueError::new_err("envs must be at least 1"));
+        if !(1..=MAX_ENVS).contains(&envs) {
+            return Err(PyValueError::new_err(format!(
+                "envs must be 1 to {MAX_ENVS}, got {envs}"
+            )));
         }
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(PyValueError::new_err("dt must be > 0"));
+        if !(dt > 0.0 && dt <= MAX_DT) {
+            return Err(PyValueError::new_err(format!(
+                "dt must be in (0, {MAX_DT}] s, got {dt}"
+            )));
         }
         check_density(density)?;
         let src = self::source(source, seed, file)?;

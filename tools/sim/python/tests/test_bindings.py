@@ -31,14 +31,16 @@ def commands(steps: int, envs: int, seed: int) -> np.ndarray:
 
 
 def run_python(envs, seed, cmds, count_resets=False, **kw):
-    """The trace bytes (and, with count_resets, the number of resets)."""
+    """The trace bytes (and, with count_resets, how many environments
+    reset at least once)."""
     env = ds.BatchEnv(envs, seed, **kw)
     out = [ds.trace_bytes(env.observations())]
-    resets = 0
+    reset = np.zeros(envs, bool)
     for c in cmds:
         o = env.step(np.ascontiguousarray(c))
-        resets += int(o["done"].sum())
+        reset |= o["done"].astype(bool)
         out.append(ds.trace_bytes(o))
+    resets = int(reset.sum())
     data = b"".join(out)
     return (data, resets) if count_resets else data
 
@@ -99,11 +101,11 @@ def test_python_matches_the_rust_cli_bit_for_bit(tmp_path, source, steps):
     rust = out.read_bytes()
     py, resets = run_python(envs, seed, cmds, density=0.3, source=source, count_resets=True)
     if steps > 1000:
-        assert resets >= envs, f"only {resets} resets"
+        assert resets == envs, f"only {resets} of {envs} environments reset"
     assert len(py) == len(rust)
     assert py == rust
     print(
-        f"\n{source}: {steps} steps x {envs} envs, {resets} resets, "
+        f"\n{source}: {steps} steps x {envs} envs, {resets} envs reset, "
         f"{len(py)} bytes identical in Rust and Python"
     )
 
@@ -138,6 +140,12 @@ def test_bad_inputs_raise():
         ds.BatchEnv(1, 0, source="nowhere")
     with pytest.raises(ValueError, match="envs"):
         ds.BatchEnv(0, 0)
+    with pytest.raises(ValueError, match="envs"):
+        ds.BatchEnv(10**12, 0)
+    with pytest.raises(ValueError, match="dt"):
+        ds.BatchEnv(1, 0, dt=2.0)
+    with pytest.raises(ValueError, match="dt"):
+        ds.BatchEnv(1, 0, dt=0.0)
     with pytest.raises(ValueError, match="density"):
         ds.BatchEnv(1, 0, density=5.0)
     with pytest.raises(ValueError, match="density"):
