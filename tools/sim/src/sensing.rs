@@ -258,19 +258,50 @@ pub struct Lattice {
     pub cols: usize,
 }
 
-/// Fixed-point world-grid coordinates of a lattice at a pose: per row, the
-/// coordinates of its first point; the step along a row.
+/// Fixed-point world-grid coordinates of a lattice at a pose: each row's
+/// first point (computed on demand, in f64), and the step along a row.
 struct FixedLattice {
-    /// `(u, v)` of each row's first point, 48.16 fixed point, in cells.
-    row_starts: Vec<(i64, i64)>,
-    /// Step along a row.
+    /// Rotation `(sin, cos)` of the pose.
+    sc: (f64, f64),
+    /// Pose position relative to the world's origin (m).
+    rel: (f64, f64),
+    /// Body-frame origin and row step of the lattice (m).
+    origin: (f64, f64),
+    row_step: (f64, f64),
+    /// 1 / world resolution.
+    inv: f64,
+    /// Step along a row, 48.16 fixed point, in cells.
     du: i64,
     dv: i64,
     cols: u64,
     rows: u64,
 }
 
+/// `v` cells in 48.16 fixed point, saturating far outside any world (where
+/// every lookup then misses).
+fn to_fixed(v: f64) -> i64 {
+    let f = v * (1u64 << FRAC_BITS) as f64;
+    if f.is_finite() {
+        f.clamp(-(2f64.powi(60)), 2f64.powi(60)) as i64
+    } else {
+        i64::MIN / 4
+    }
+}
+
 impl FixedLattice {
+    /// `(u, v)` of row `r`'s first point.
+    #[inline]
+    fn row_start(&self, r: usize) -> (i64, i64) {
+        let (s, c) = self.sc;
+        let bx = self.origin.0 + r as f64 * self.row_step.0;
+        let by = self.origin.1 + r as f64 * self.row_step.1;
+        let (wx, wy) = (c * bx - s * by, s * bx + c * by);
+        (
+            to_fixed((self.rel.0 + wx) * self.inv),
+            to_fixed((self.rel.1 + wy) * self.inv),
+        )
+    }
+
     #[inline]
     fn height(&self, world: &World, u: i64, v: i64) -> f32 {
         let (wc, wr) = ((u >> FRAC_BITS) as u64, (v >> FRAC_BITS) as u64);
@@ -284,37 +315,22 @@ impl FixedLattice {
 
 impl Lattice {
     fn fixed(&self, world: &World, pose: &Pose) -> FixedLattice {
-        let one = (1u64 << FRAC_BITS) as f64;
-        let fixed = |v: f64| -> i64 {
-            let f = v * one;
-            // Far outside any world: saturate (every lookup then misses).
-            if f.is_finite() {
-                f.clamp(-(2f64.powi(60)), 2f64.powi(60)) as i64
-            } else {
-                i64::MIN / 4
-            }
-        };
         let (s, c) = pose.yaw.sin_cos();
         let (s, c) = (s as f64, c as f64);
         let inv = 1.0 / world.resolution as f64;
-        let rot = |bx: f64, by: f64| (c * bx - s * by, s * bx + c * by);
-        let (cx, cy) = rot(self.col_step[0] as f64, self.col_step[1] as f64);
-        let row_starts = (0..self.rows)
-            .map(|r| {
-                let (wx, wy) = rot(
-                    self.origin[0] as f64 + r as f64 * self.row_step[0] as f64,
-                    self.origin[1] as f64 + r as f64 * self.row_step[1] as f64,
-                );
-                (
-                    fixed((pose.x as f64 + wx - world.origin[0] as f64) * inv),
-                    fixed((pose.y as f64 + wy - world.origin[1] as f64) * inv),
-                )
-            })
-            .collect();
+        let (bx, by) = (self.col_step[0] as f64, self.col_step[1] as f64);
+        let (cx, cy) = (c * bx - s * by, s * bx + c * by);
         FixedLattice {
-            row_starts,
-            du: fixed(cx * inv),
-            dv: fixed(cy * inv),
+            sc: (s, c),
+            rel: (
+                pose.x as f64 - world.origin[0] as f64,
+                pose.y as f64 - world.origin[1] as f64,
+            ),
+            origin: (self.origin[0] as f64, self.origin[1] as f64),
+            row_step: (self.row_step[0] as f64, self.row_step[1] as f64),
+            inv,
+            du: to_fixed(cx * inv),
+            dv: to_fixed(cy * inv),
             cols: world.cols as u64,
             rows: world.rows as u64,
         }
@@ -333,7 +349,8 @@ impl Lattice {
         let last = self.cols.saturating_sub(1) as i64;
         let inside =
             |u: i64, v: i64| ((u >> FRAC_BITS) as u64) < cols && ((v >> FRAC_BITS) as u64) < rows;
-        for (row, &(u0, v0)) in out.chunks_exact_mut(self.cols).zip(&f.row_starts) {
+        for (r, row) in out.chunks_exact_mut(self.cols).take(self.rows).enumerate() {
+            let (u0, v0) = f.row_start(r);
             let (mut u, mut v) = (u0, v0);
             let end = (
                 u0.wrapping_add(du.wrapping_mul(last)),
@@ -361,8 +378,8 @@ impl Lattice {
     /// Returns whether it ran to the end.
     pub fn walk(&self, world: &World, pose: &Pose, mut f: impl FnMut(f32) -> bool) -> bool {
         let fl = self.fixed(world, pose);
-        for &(u0, v0) in &fl.row_starts {
-            let (mut u, mut v) = (u0, v0);
+        for r in 0..self.rows {
+            let (mut u, mut v) = fl.row_start(r);
             for _ in 0..self.cols {
                 if !f(fl.height(world, u, v)) {
                     return false;
