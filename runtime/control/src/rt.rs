@@ -241,8 +241,11 @@ mod tests {
         });
         assert_eq!(stats.ticks, 4);
         assert_eq!(stats.wake_errors_ns.len(), 4);
-        assert_eq!(stats.overruns, 1);
+        // Lower bounds only: the sleep guarantees one overrun of at least
+        // two periods, and a shared machine may stall other ticks too.
+        assert!(stats.overruns >= 1, "{stats:?}");
         assert!(stats.missed_deadlines >= 2, "{stats:?}");
+        assert!(stats.worst_overrun_ns >= 2 * period, "{stats:?}");
     }
 
     #[test]
