@@ -60,8 +60,30 @@ impl W<'_> {
     }
 }
 
-/// Encodes one step into `buf` (`record_len(cells)` bytes).
+/// Encodes one step into `buf` (`record_len(cells)` bytes), CRC included.
 pub fn encode(
+    buf: &mut [u8],
+    cells: usize,
+    now_ns: u64,
+    inputs: &StepInputs,
+    out: &StepOutput,
+    timing: Timing,
+) {
+    encode_body(buf, cells, now_ns, inputs, out, timing);
+    seal(buf);
+}
+
+/// Writes the CRC-32 of a record's body into its last 4 bytes. The
+/// recorder's writer thread does this, off the control step.
+pub fn seal(buf: &mut [u8]) {
+    let end = buf.len() - 4;
+    let crc = crc32(&buf[..end]);
+    buf[end..].copy_from_slice(&crc.to_le_bytes());
+}
+
+/// Encodes everything of one step but the CRC (the last 4 bytes of
+/// `buf`, left as they are): what [`Recorder::push`] does on the step.
+fn encode_body(
     buf: &mut [u8],
     cells: usize,
     now_ns: u64,
@@ -100,9 +122,8 @@ pub fn encode(
         None => {
             w.put(&0u64.to_le_bytes());
             w.put(&0u16.to_le_bytes());
-            for _ in 0..cells {
-                w.put(&0f32.to_le_bytes());
-            }
+            w.b[w.at..w.at + 4 * cells].fill(0);
+            w.at += 4 * cells;
         }
     }
     w.put(&[out.mode as u8, out.ran_policy as u8]);
@@ -118,9 +139,7 @@ pub fn encode(
     }
     w.put(&timing.compute_ns.to_le_bytes());
     w.put(&timing.wake_error_ns.to_le_bytes());
-    let end = w.at;
-    let crc = crc32(&w.b[..end]);
-    w.put(&crc.to_le_bytes());
+    debug_assert_eq!(w.at + 4, w.b.len(), "the body fills all but the CRC");
 }
 
 /// A decoded record.
@@ -397,6 +416,7 @@ impl Recorder {
                         };
                         tail += 1;
                         r.tail.store(tail, Ordering::Release);
+                        seal(&mut buf);
                         sink.write_all(&buf)?;
                         written += 1;
                     }
@@ -429,7 +449,8 @@ impl Recorder {
         // SAFETY: slot `head` is free (head - tail < capacity) and only this
         // producer writes it until `head` is published.
         let slot = unsafe { std::slice::from_raw_parts_mut(r.slot(head), r.slot_len) };
-        encode(slot, self.cells, now_ns, inputs, out, timing);
+        // The CRC is left to the writer thread: the step only copies.
+        encode_body(slot, self.cells, now_ns, inputs, out, timing);
         r.head.store(head + 1, Ordering::Release);
         true
     }

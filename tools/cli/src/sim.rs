@@ -70,22 +70,20 @@ pub enum SimCommand {
     },
 }
 
+fn unknown(name: &str) -> String {
+    format!(
+        "unknown scenario `{name}` (hallway, maze-easy, maze-hard, training-<density>, pits-<density>; density 0..={})",
+        scenario::MAX_DENSITY
+    )
+}
+
 fn named(name: &str, seed: u64) -> Result<Scenario, String> {
-    scenario::by_name(name, seed).ok_or_else(|| {
-        format!(
-            "unknown scenario `{name}` (hallway, maze-easy, maze-hard, training-<density>, pits-<density>; density 0..={})",
-            scenario::MAX_DENSITY
-        )
-    })
+    scenario::by_name(name, seed).ok_or_else(|| unknown(name))
 }
 
 /// The batch source for a `--source` value.
 pub fn source(name: &str, seed: u64) -> Result<ScenarioSource, String> {
-    Ok(match name {
-        "training" => ScenarioSource::Training,
-        "pits" => ScenarioSource::Pits,
-        other => ScenarioSource::Fixed(named(other, seed)?),
-    })
+    ScenarioSource::by_name(name, seed).ok_or_else(|| unknown(name))
 }
 
 /// A scenario from a file, or by name.

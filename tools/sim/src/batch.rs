@@ -37,6 +37,18 @@ pub enum ScenarioSource {
     Fixed(Scenario),
 }
 
+impl ScenarioSource {
+    /// The source called `name`: `training`, `pits`, or a named scenario
+    /// (`scenario::by_name`, seeded by `seed`); None for an unknown name.
+    pub fn by_name(name: &str, seed: u64) -> Option<Self> {
+        Some(match name {
+            "training" => Self::Training,
+            "pits" => Self::Pits,
+            other => Self::Fixed(scenario::by_name(other, seed)?),
+        })
+    }
+}
+
 /// Batch configuration.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BatchConfig {

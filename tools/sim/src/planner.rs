@@ -151,7 +151,6 @@ pub fn plan_on(world: &World, free: &[bool], from: [f32; 2], to: [f32; 2]) -> Op
                 .windows(2)
                 .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]))
                 .sum();
-            let _grid_length = d;
             return Some(Plan { length, waypoints });
         }
         if d > dist[i] {

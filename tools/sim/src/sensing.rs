@@ -374,9 +374,11 @@ impl Lattice {
     }
 
     /// Calls `f` with the terrain height under every point, in row-major
-    /// order, at the robot's `pose`; stops early when `f` returns false.
-    /// Returns whether it ran to the end.
-    pub fn walk(&self, world: &World, pose: &Pose, mut f: impl FnMut(f32) -> bool) -> bool {
+    /// order, at the robot's `pose`, testing every point's bounds: the
+    /// reference [`Self::fill`] is tested against. Stops early when `f`
+    /// returns false; returns whether it ran to the end.
+    #[cfg(test)]
+    fn walk(&self, world: &World, pose: &Pose, mut f: impl FnMut(f32) -> bool) -> bool {
         let fl = self.fixed(world, pose);
         for r in 0..self.rows {
             let (mut u, mut v) = fl.row_start(r);

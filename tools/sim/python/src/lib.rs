@@ -20,14 +20,10 @@ fn source(name: &str, seed: u64, file: Option<&str>) -> PyResult<ScenarioSource>
             .map(ScenarioSource::Fixed)
             .map_err(|e| PyValueError::new_err(e.to_string()));
     }
-    Ok(match name {
-        "training" => ScenarioSource::Training,
-        "pits" => ScenarioSource::Pits,
-        other => ScenarioSource::Fixed(scenario::by_name(other, seed).ok_or_else(|| {
-            PyValueError::new_err(format!(
-                "unknown scenario source `{other}`: training, pits, hallway, maze-easy, maze-hard, training-<density>, pits-<density>"
-            ))
-        })?),
+    ScenarioSource::by_name(name, seed).ok_or_else(|| {
+        PyValueError::new_err(format!(
+            "unknown scenario source `{name}`: training, pits, hallway, maze-easy, maze-hard, training-<density>, pits-<density>"
+        ))
     })
 }
 
