@@ -132,13 +132,3 @@ def condition_obs(cfg: ModelConfig, raw: torch.Tensor) -> torch.Tensor:
     clip = torch.tensor([t.clip for t in cfg.obs_terms for _ in range(t.size)], dtype=torch.float32)
     raw = torch.where(torch.isfinite(raw), raw, torch.zeros_like(raw))
     return torch.maximum(torch.minimum(raw * scale, clip), -clip)
-
-
-def state_dict_for_export(model: DreamFlowModel) -> dict[str, torch.Tensor]:
-    """The model's parameters under the weight file's tensor names."""
-    out = {}
-    for net in ("local_encoder", "context_encoder", "cfm", "actor"):
-        for i, lin in enumerate(model.linears(net)):
-            out[f"{net}.{i}.weight"] = lin.weight.detach()
-            out[f"{net}.{i}.bias"] = lin.bias.detach()
-    return out

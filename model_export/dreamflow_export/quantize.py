@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 
 Q_MAX_ACT = 16383.0
-MIN_RANGE = np.float32(1e-30)
 
 
 def quantize_rows(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -25,13 +24,3 @@ def to_f16(w: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(h)):
         raise ValueError("value out of f16 range")
     return h
-
-
-def quantize_activations(x: np.ndarray) -> tuple[np.ndarray, np.float32]:
-    """The runtime's per-vector 15-bit quantization of an int8 layer's input
-    (kernels/quantize.rs): returns the integer codes and the scale."""
-    x = np.asarray(x, dtype=np.float32)
-    scale = np.float32(max(np.float32(np.abs(x).max(initial=0.0)), MIN_RANGE) / np.float32(Q_MAX_ACT))
-    inv = np.float32(1.0) / scale
-    q = np.rint(np.clip(x * inv, -Q_MAX_ACT, Q_MAX_ACT)).astype(np.int32)
-    return q, scale

@@ -71,8 +71,9 @@ fn idle_ready_active_stopping_idle_with_limits_respected() {
     );
 }
 
-/// Runs to Active, then `cut` removes one input; returns the mode sequence
-/// and the commands until the loop leaves Stopping.
+/// Runs to Active, then `cut` removes one input, and checks that the
+/// watchdog fires on time with reason bit `expect` and the robot stops
+/// within the stopping bound.
 fn watchdog_case(cut: impl Fn(&mut World), expect: u16) {
     let buf = greedy_fixture();
     let file = WeightFile::parse(buf.bytes()).unwrap();

@@ -61,15 +61,18 @@ fn paths() -> Vec<KernelPath> {
         .collect()
 }
 
+/// Relative tolerance against the oracle per weight dtype. int8: the
+/// oracle uses the dequantized weights but exact inputs; the difference is
+/// the activation quantization (15-bit).
+const DTYPE_TOL: [(Dtype, f64); 3] = [(Dtype::F32, 1e-5), (Dtype::F16, 1e-5), (Dtype::I8, 2e-3)];
+
 #[test]
 fn small_model_matches_oracle_all_dtypes_all_paths() {
     let m = FloatModel::seeded(small_spec(1), 1);
     for path in paths() {
-        check_against_oracle(&m, Dtype::F32, path, 1e-5);
-        check_against_oracle(&m, Dtype::F16, path, 1e-5);
-        // int8: the oracle uses the dequantized weights but exact inputs;
-        // the difference is the activation quantization (15-bit).
-        check_against_oracle(&m, Dtype::I8, path, 2e-3);
+        for (dtype, tol) in DTYPE_TOL {
+            check_against_oracle(&m, dtype, path, tol);
+        }
     }
 }
 
@@ -77,9 +80,9 @@ fn small_model_matches_oracle_all_dtypes_all_paths() {
 fn paper_model_matches_oracle() {
     let m = FloatModel::seeded(paper_spec(1), 1);
     for path in [KernelPath::Reference, KernelPath::detect()] {
-        check_against_oracle(&m, Dtype::F32, path, 1e-5);
-        check_against_oracle(&m, Dtype::F16, path, 1e-5);
-        check_against_oracle(&m, Dtype::I8, path, 2e-3);
+        for (dtype, tol) in DTYPE_TOL {
+            check_against_oracle(&m, dtype, path, tol);
+        }
     }
 }
 

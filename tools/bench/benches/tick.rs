@@ -33,16 +33,12 @@ fn main() {
         .iter()
         .map(|b| WeightFile::parse(b.bytes()).unwrap())
         .collect();
-    let paths: Vec<KernelPath> = [
-        KernelPath::Portable,
-        KernelPath::Avx2,
-        KernelPath::Avx512,
-        KernelPath::Avx512Vnni,
-        KernelPath::Neon,
-    ]
-    .into_iter()
-    .filter(|p| p.is_supported())
-    .collect();
+    // Every optimized path this CPU runs (the scalar reference is timed
+    // separately below: it is far slower).
+    let paths: Vec<KernelPath> = KernelPath::ALL
+        .into_iter()
+        .filter(|&p| p != KernelPath::Reference && p.is_supported())
+        .collect();
 
     struct Config<'w> {
         dtype: Dtype,

@@ -10,11 +10,13 @@
 //! - `dreamflow stages F.dfw IN.safetensors --out OUT.safetensors` runs every
 //!   stage on golden inputs (model_export's golden format) and writes the
 //!   runtime's outputs, for parity tests against PyTorch and ONNX Runtime;
-//! - `dreamflow loop [--weights F.dfw] [--config C.toml] --seconds S --log L`
-//!   runs the real-time loop against a kinematic stand-in for the robot
-//!   (until the simulator and the robot link land) and records it;
+//! - `dreamflow loop [--weights F.dfw] [--config C.toml] --seconds S --log L
+//!   [--sim NAME | --sim-file F.yaml] [--png P]` runs the real-time loop
+//!   against the simulated robot (or a kinematic stand-in) and records it;
 //! - `dreamflow replay L --weights F.dfw` replays a log bit for bit and
-//!   reports the first divergence.
+//!   reports the first divergence;
+//! - `dreamflow sim run|export|trace` drives the simulator's baseline and
+//!   draws it, writes scenario files, and writes batch traces.
 
 use clap::{Parser, Subcommand, ValueEnum};
 use dreamflow_core::{Dtype, KernelPath, NetworkId, Policy, WeightFile};

@@ -93,12 +93,12 @@ pub fn run(file: &Path, inputs: &Path, out: &Path, kernels: Option<String>) -> R
             p.condition_obs(raw, dst).map_err(map_err)?;
         }
         push("history", d * h, &hist);
-        let mut v = vec![0f32; ld];
-        p.encode(map.row(i), &mut v).map_err(map_err)?;
-        push("z_e", ld, &v);
-        let mut v = vec![0f32; cd];
-        p.context(history.row(i), &mut v).map_err(map_err)?;
-        push("c", cd, &v);
+        let mut ze = vec![0f32; ld];
+        p.encode(map.row(i), &mut ze).map_err(map_err)?;
+        push("z_e", ld, &ze);
+        let mut cc = vec![0f32; cd];
+        p.context(history.row(i), &mut cc).map_err(map_err)?;
+        push("c", cd, &cc);
         let mut v = vec![0f32; ld];
         p.predict(c.row(i), z_e.row(i), &mut v).map_err(map_err)?;
         push("z_hat", ld, &v);
@@ -106,11 +106,9 @@ pub fn run(file: &Path, inputs: &Path, out: &Path, kernels: Option<String>) -> R
         p.act(c.row(i), z_e.row(i), z_hat.row(i), &mut a)
             .map_err(map_err)?;
         push("action", 3, &a);
-        // Chained: every stage from the runtime's own previous outputs, as
-        // in a tick (errors of the encoders propagate).
-        let (mut ze, mut cc, mut zh) = (vec![0f32; ld], vec![0f32; cd], vec![0f32; ld]);
-        p.encode(map.row(i), &mut ze).map_err(map_err)?;
-        p.context(history.row(i), &mut cc).map_err(map_err)?;
+        // Chained: every stage from the runtime's own previous outputs (the
+        // z_e and c above), as in a tick (errors of the encoders propagate).
+        let mut zh = vec![0f32; ld];
         p.predict(&cc, &ze, &mut zh).map_err(map_err)?;
         p.act(&cc, &ze, &zh, &mut a).map_err(map_err)?;
         push("z_hat_chained", ld, &zh);

@@ -116,6 +116,10 @@ pub fn run_loop(
         SimRobot::new(t.scenario, t.seed, &geo)
     });
     let ticks = (seconds * cfg.rates.loop_hz).round() as u64;
+    // The pose trace grows inside the loop: reserve it up front.
+    if let Some(r) = robot.as_mut() {
+        r.poses.reserve(ticks as usize + 1);
+    }
     let mut stats = LoopStats::with_capacity(ticks as usize);
     let mut last = None;
     run_fixed_rate(

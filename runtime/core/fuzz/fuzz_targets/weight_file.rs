@@ -7,17 +7,18 @@
 #![no_main]
 
 use dreamflow_core::weight_file::crc32::Crc32;
+use dreamflow_core::weight_file::layout::{header, HEADER_LEN};
 use dreamflow_core::{Policy, WeightFile};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
     check(data);
-    if data.len() >= 64 {
+    if data.len() >= HEADER_LEN {
         let mut fixed = data.to_vec();
         let mut c = Crc32::new();
-        c.update(&fixed[..60]);
-        c.update(&fixed[64..]);
-        fixed[60..64].copy_from_slice(&c.finish().to_le_bytes());
+        c.update(&fixed[..header::CRC32]);
+        c.update(&fixed[HEADER_LEN..]);
+        fixed[header::CRC32..header::CRC32 + 4].copy_from_slice(&c.finish().to_le_bytes());
         check(&fixed);
     }
 });

@@ -220,11 +220,6 @@ impl Kernels {
         Self::new(path).unwrap_or(Self(KernelPath::Portable))
     }
 
-    /// The fastest supported path ([`KernelPath::detect`]).
-    pub fn detect() -> Self {
-        Self(KernelPath::detect())
-    }
-
     /// Which path.
     pub fn path(self) -> KernelPath {
         self.0
@@ -245,7 +240,7 @@ pub fn dense(
     if !w.fits() {
         return Err(StageError::Length {
             what: "weight view (rows x stride) exceeds its data",
-            expected: rows * cols,
+            expected: rows.saturating_mul(cols),
             found: 0,
         });
     }
@@ -350,7 +345,7 @@ fn dense_i8(
 #[inline]
 pub fn count_nonfinite(v: &[f32]) -> u32 {
     v.iter()
-        .map(|x| ((x.to_bits() & 0x7FFF_FFFF) >= 0x7F80_0000) as u32)
+        .map(|&x| (!crate::preprocess::finite_bits(x)) as u32)
         .sum()
 }
 

@@ -42,7 +42,7 @@ pub fn quantize(x: &[f32], out: &mut [i16]) -> f32 {
         // Round to nearest even by the magic-number add; the low mantissa
         // bits then hold the integer (|r| <= 16383), no float-to-int cast.
         let shifted = (v * inv).max(-Q_MAX).min(Q_MAX) + ROUND_MAGIC;
-        *o = (shifted.to_bits() as i32).wrapping_sub(0x4B40_0000) as i16;
+        *o = (shifted.to_bits() as i32).wrapping_sub(ROUND_MAGIC.to_bits() as i32) as i16;
     }
     scale
 }

@@ -12,6 +12,7 @@
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
+use super::portable::widen_f16;
 use super::reference::requantize;
 use super::MatRef;
 use super::{activation, quantize};
@@ -22,11 +23,6 @@ use half::f16;
 #[inline(always)]
 fn widen_f32(v: f32) -> f32 {
     v
-}
-
-#[inline(always)]
-fn widen_f16(v: f16) -> f32 {
-    v.to_f32()
 }
 
 /// Generates a float dense kernel for one vector width and weight type.
