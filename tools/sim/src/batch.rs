@@ -10,6 +10,8 @@
 //! function of its seed, its configuration and the commands it is given.
 
 use crate::episode::{Episode, EpisodeRecord};
+use crate::follower::PathFollower;
+use crate::robot::TrackingModel;
 use crate::scenario::{self, Scenario};
 use crate::sensing::{MapSpec, Sensor};
 use dreamflow_testkit::rng::SplitMix64;
@@ -150,6 +152,10 @@ struct Env {
     episodes: u64,
     goal_distance: f32,
     collisions: u32,
+    /// The baseline driver of this episode, built by the first
+    /// [`BatchEnv::follower_commands`] of the episode (`Some(None)`: the
+    /// planner found no path, the command is zero).
+    follower: Option<Option<PathFollower>>,
 }
 
 /// N environments stepped together.
@@ -209,6 +215,7 @@ impl BatchEnv {
             episodes: episode,
             goal_distance,
             collisions: 0,
+            follower: None,
         }
     }
 
@@ -275,6 +282,39 @@ impl BatchEnv {
             -s * dx + c * dy,
         ]);
         self.out.collisions[i] = robot.collisions;
+    }
+
+    /// The command `(vx, vy, wz)` the privileged baseline driver
+    /// ([`PathFollower`], as `follower::run_episode` drives it) gives every
+    /// environment at its current pose, written to `out` (`envs x 3`).
+    ///
+    /// An environment's driver is built on the first call of its episode:
+    /// the baseline's plan (`follower::baseline_plan`) from the robot's
+    /// position, which is the scenario's start when the call comes before
+    /// the episode's first step, as in `run_episode`; from the scenario's
+    /// start when the current position has no path (too close to an
+    /// obstacle). A reset episode gets a new driver. An environment whose
+    /// scenario has no path gets zero commands until its next episode.
+    /// Calling it again at the same poses gives the same commands; it draws
+    /// no random numbers, so it leaves the batch's outputs unchanged.
+    pub fn follower_commands(&mut self, out: &mut [f32]) {
+        assert_eq!(
+            out.len(),
+            self.config.envs * 3,
+            "one (vx, vy, wz) per environment"
+        );
+        let model = TrackingModel::default();
+        for (env, cmd) in self.envs.iter_mut().zip(out.chunks_exact_mut(3)) {
+            let pose = env.episode.robot.pose;
+            let scenario = &env.episode.scenario;
+            let follower = env.follower.get_or_insert_with(|| {
+                let start = [scenario.start.x, scenario.start.y];
+                PathFollower::for_scenario(scenario, &model, [pose.x, pose.y])
+                    .or_else(|| PathFollower::for_scenario(scenario, &model, start))
+            });
+            let c = follower.as_mut().map_or([0.0; 3], |f| f.command(&pose));
+            cmd.copy_from_slice(&c);
+        }
     }
 
     /// Steps every environment under its command (`envs x 3`: vx, vy, wz
@@ -399,5 +439,56 @@ mod tests {
         assert!(finished);
         // Progress 8.6 m, bonus 10, about 540 steps at -0.01.
         assert!(total > 12.5 && total < 14.0, "{total}");
+    }
+
+    #[test]
+    fn follower_commands_drive_the_baseline() {
+        // Environment 0's first episode under follower_commands is the
+        // episode follower::run_episode drives with the same seeds.
+        let cfg = BatchConfig {
+            envs: 2,
+            seed: 3,
+            source: ScenarioSource::Fixed(scenario::maze_hard()),
+            ..BatchConfig::default()
+        };
+        let mut b = BatchEnv::new(cfg.clone());
+        let mut cmds = vec![0f32; 6];
+        let first = loop {
+            b.follower_commands(&mut cmds);
+            let again = cmds.clone();
+            b.follower_commands(&mut cmds);
+            assert_eq!(cmds, again, "same pose, same command");
+            b.step(&cmds);
+            if let Some(&(0, rec)) = b.take_records().iter().find(|(i, _)| *i == 0) {
+                break rec;
+            }
+        };
+        let (want, _) =
+            crate::follower::run_episode(&scenario::maze_hard(), derive(3, 0, 0, 2), cfg.dt)
+                .unwrap();
+        assert_eq!(first, want);
+        assert!(first.success);
+        // Training worlds: 1,500 steps, every environment resets (a new
+        // plan per episode) and most episodes succeed.
+        let mut b = BatchEnv::new(BatchConfig {
+            envs: 4,
+            seed: 11,
+            ..BatchConfig::default()
+        });
+        let mut cmds = vec![0f32; 12];
+        let mut records = Vec::new();
+        for _ in 0..1500 {
+            b.follower_commands(&mut cmds);
+            assert!(cmds.iter().all(|c| c.is_finite()));
+            b.step(&cmds);
+            records.extend(b.take_records());
+        }
+        let reset: std::collections::BTreeSet<usize> = records.iter().map(|(i, _)| *i).collect();
+        assert_eq!(reset.len(), 4, "{records:?}");
+        let wins = records.iter().filter(|(_, r)| r.success).count();
+        assert!(
+            records.len() >= 8 && wins * 10 >= records.len() * 8,
+            "{records:?}"
+        );
     }
 }

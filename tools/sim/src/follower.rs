@@ -4,7 +4,8 @@
 //! not the DreamFlow policy.
 
 use crate::planner::Plan;
-use crate::robot::Pose;
+use crate::robot::{Pose, TrackingModel};
+use crate::scenario::Scenario;
 
 /// Pure pursuit on a planned path.
 #[derive(Clone, Debug)]
@@ -83,23 +84,40 @@ impl PathFollower {
 /// Obstacle clearance (m) the baseline plans with where it can.
 pub const CLEARANCE: f32 = 0.4;
 
+/// The baseline's plan in `scenario` from `from` to the goal: kept clear
+/// of obstacles by [`CLEARANCE`] (a bit more than the half length) where
+/// the map allows it, so the long body does not clip corners; else planned
+/// with the standard inflation. None when the planner finds no path.
+pub fn baseline_plan(scenario: &Scenario, model: &TrackingModel, from: [f32; 2]) -> Option<Plan> {
+    let wide = crate::planner::free_mask_inflated(&scenario.world, model, CLEARANCE);
+    crate::planner::plan_on(&scenario.world, &wide, from, scenario.goal)
+        .or_else(|| crate::planner::plan(&scenario.world, model, from, scenario.goal))
+}
+
+impl PathFollower {
+    /// The baseline driver of `scenario`: [`baseline_plan`] from `from`,
+    /// followed with the defaults of [`PathFollower::new`]. None when the
+    /// planner finds no path.
+    pub fn for_scenario(
+        scenario: &Scenario,
+        model: &TrackingModel,
+        from: [f32; 2],
+    ) -> Option<Self> {
+        baseline_plan(scenario, model, from).map(|p| Self::new(&p))
+    }
+}
+
 /// Runs one episode of `scenario` with the baseline (robot noise from
 /// `seed`, steps of `dt`); returns its record and the poses, start included.
 /// None when the planner finds no path.
 pub fn run_episode(
-    scenario: &crate::scenario::Scenario,
+    scenario: &Scenario,
     seed: u64,
     dt: f32,
 ) -> Option<(crate::episode::EpisodeRecord, Vec<Pose>)> {
-    let model = crate::robot::TrackingModel::default();
+    let model = TrackingModel::default();
     let s = scenario.start;
-    // Keep clear of obstacles by a bit more than the half length where the
-    // map allows it, so the long body does not clip corners; else plan with
-    // the standard inflation.
-    let wide = crate::planner::free_mask_inflated(&scenario.world, &model, CLEARANCE);
-    let plan = crate::planner::plan_on(&scenario.world, &wide, [s.x, s.y], scenario.goal)
-        .or_else(|| crate::planner::plan(&scenario.world, &model, [s.x, s.y], scenario.goal))?;
-    let mut follower = PathFollower::new(&plan);
+    let mut follower = PathFollower::for_scenario(scenario, &model, [s.x, s.y])?;
     let mut episode = crate::episode::Episode::new(scenario.clone(), seed);
     let mut poses = vec![episode.robot.pose];
     loop {

@@ -9,7 +9,7 @@ use dreamflow_sim::batch::{
 };
 use dreamflow_sim::scenario;
 use dreamflow_sim::MapSpec;
-use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -140,6 +140,18 @@ impl BatchEnv {
             inner.step(&cmds);
         });
         outputs_dict(py, self.inner.outputs(), n)
+    }
+
+    /// The commands of the privileged baseline driver (planner + pure
+    /// pursuit, as `dreamflow sim run` drives) at every environment's
+    /// current pose: float32, shape (envs, 3). Each episode's plan is
+    /// built on the first call of that episode; zeros where no path exists.
+    fn follower_commands<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let n = self.envs();
+        let mut out = vec![0f32; n * 3];
+        let inner = &mut self.inner;
+        py.detach(|| inner.follower_commands(&mut out));
+        PyArray1::from_vec(py, out).reshape([n, 3])
     }
 
     /// Sets the obstacle density of episodes started from now on.

@@ -157,3 +157,24 @@ def test_bad_inputs_raise():
 def test_scenario_files_load(tmp_path):
     env = ds.BatchEnv(1, 3, file=str(ROOT / "tools/sim/scenarios/rooms.yaml"))
     assert env.scenario(0)["name"] == "rooms"
+
+
+def test_follower_commands_reach_the_goals():
+    env = ds.BatchEnv(4, 2, density=0.2)
+    c = env.follower_commands()
+    assert c.shape == (4, 3) and c.dtype == np.float32 and c.flags.c_contiguous
+    np.testing.assert_array_equal(c, env.follower_commands(), "same pose, same command")
+    assert (c[:, 1] == 0).all(), "the baseline does not strafe"
+    for _ in range(1200):
+        env.step(env.follower_commands())
+    recs = env.take_records()
+    assert {r["env"] for r in recs} == {0, 1, 2, 3}, "every environment reset, new plans"
+    wins = sum(r["success"] for r in recs)
+    assert wins >= 0.8 * len(recs), recs
+    # Maze Hard, behind two walls: the baseline gets there within the limit.
+    env = ds.BatchEnv(1, 0, source="maze-hard")
+    for _ in range(1000):
+        o = env.step(env.follower_commands())
+        if o["done"][0]:
+            break
+    assert o["done"][0] == 1 and o["success"][0] == 1
