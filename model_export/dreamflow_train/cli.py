@@ -1,0 +1,86 @@
+"""`dreamflow-train`: the reference training pipeline's command line.
+
+    dreamflow-train part1 [--smoke] [--settings FILE] [--out DIR] [--publish DIR | --no-publish]
+
+Exit status: 0 on success, 1 when a stage fails or (with `--smoke`) a check
+fails, 2 on bad usage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .part1 import ROOT
+
+
+def _summary(res: dict) -> str:
+    from .publish import other_tables, parity_table, table1
+
+    return "\n\n".join(
+        [
+            "Table I (cosine similarity of predicted to true extended latent; R² over the test set)",
+            table1(res),
+            "Runtime parity",
+            parity_table(res),
+            other_tables(res),
+            f"total this run: {res['total_seconds_this_run']:.0f} s",
+        ]
+    )
+
+
+def smoke_checks(res: dict) -> list[str]:
+    """What `--smoke` requires of the pipeline (not of the model quality)."""
+    bad = []
+    for k, v in res["export"]["parity"].items():
+        if k.endswith("f32") and v["z_hat_chained_max_abs_err"] > 1e-4:
+            bad.append(f"{k}: runtime z_hat differs from PyTorch by {v['z_hat_chained_max_abs_err']:.2e} > 1e-4")
+        if k.endswith("int8") and v["z_hat_chained_cos_to_pytorch_min"] < 0.99:
+            bad.append(f"{k}: runtime int8 z_hat cosine to PyTorch {v['z_hat_chained_cos_to_pytorch_min']:.4f} < 0.99")
+    for name, r in res["table1"].items():
+        for sp in ("id", "ood"):
+            if not (r[sp]["cos_mean"] == r[sp]["cos_mean"]):
+                bad.append(f"{name} {sp}: cosine is NaN")
+    return bad
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="dreamflow-train", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p1 = sub.add_parser("part1", help="VAEs, context encoder, CFM and alternatives; Table I; export")
+    p1.add_argument("--smoke", action="store_true", help="tiny sizes, end to end with checks (CI)")
+    p1.add_argument("--settings", type=Path, help="TOML overriding the defaults (docs/training.md)")
+    p1.add_argument("--out", type=Path, help="artifact cache (default: artifacts/part1 or artifacts/smoke)")
+    p1.add_argument("--publish", type=Path, help="folder to publish to (default: weights/dreamflow-go2-repr-v1)")
+    p1.add_argument("--no-publish", action="store_true", help="do not publish (default with --smoke)")
+    p1.add_argument("--docs-img", type=Path, help="where the figure goes (default: docs/img when publishing)")
+    p1.add_argument("--binary", type=Path, help="the `dreamflow` CLI (default: $DREAMFLOW_BIN or a release build)")
+    args = ap.parse_args(argv)
+
+    from . import part1, settings
+
+    try:
+        s = settings.load(args.settings, args.smoke)
+    except (OSError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = args.out or ROOT / "artifacts" / ("smoke" if args.smoke else "part1")
+    publish = None
+    if not (args.no_publish or (args.smoke and args.publish is None)):
+        publish = args.publish or ROOT / "weights" / "dreamflow-go2-repr-v1"
+    docs_img = args.docs_img or (ROOT / "docs" / "img" if publish is not None else None)
+    res = part1.run(s, out, publish, docs_img, args.binary)
+    print(_summary(res))
+    if args.smoke:
+        bad = smoke_checks(res)
+        for b in bad:
+            print(f"smoke check failed: {b}", file=sys.stderr)
+        if bad:
+            return 1
+        print("smoke checks passed: collection, training, Table I, export and runtime parity ran end to end")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
