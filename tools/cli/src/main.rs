@@ -222,8 +222,12 @@ fn run(cmd: Command) -> Result<(), String> {
             png,
         } => {
             let sim = if sim.is_some() || sim_file.is_some() {
+                let name = sim.as_deref().unwrap_or("");
+                let (scenario, episode) =
+                    sim::load_scenario(&sim_file, name, seed, &Default::default())?;
                 Some(standin::SimTarget {
-                    scenario: sim::load_scenario(&sim_file, sim.as_deref().unwrap_or(""), seed)?,
+                    scenario,
+                    episode,
                     seed,
                     png,
                 })

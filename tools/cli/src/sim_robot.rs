@@ -7,7 +7,7 @@
 
 use dreamflow_control::messages::{Goal, HeightMap, Operator, RobotState, StepInputs};
 use dreamflow_core::weight_file::MapConfig;
-use dreamflow_sim::episode::{Episode, EpisodeRecord};
+use dreamflow_sim::episode::{Episode, EpisodeConfig, EpisodeRecord};
 use dreamflow_sim::scenario::Scenario;
 use dreamflow_sim::{MapSpec, Pose, Sensor};
 
@@ -24,15 +24,16 @@ pub struct SimRobot {
 
 impl SimRobot {
     /// The robot at the scenario's start; the local map in the weight
-    /// file's geometry; noise seeds from `seed`.
-    pub fn new(scenario: Scenario, seed: u64, map: &MapConfig) -> Self {
+    /// file's geometry; noise seeds from `seed`; time limit, success radius
+    /// and robot constants from `config`.
+    pub fn new(scenario: Scenario, seed: u64, map: &MapConfig, config: &EpisodeConfig) -> Self {
         let spec = MapSpec {
             rows: map.rows,
             cols: map.cols,
             resolution: map.resolution,
             center: map.center,
         };
-        let episode = Episode::new(scenario, seed);
+        let episode = Episode::new(scenario, seed, config);
         let poses = vec![episode.robot.pose];
         Self {
             episode,
@@ -47,6 +48,11 @@ impl SimRobot {
     /// The scenario.
     pub fn scenario(&self) -> &Scenario {
         &self.episode.scenario
+    }
+
+    /// The episode's settings.
+    pub fn config(&self) -> &EpisodeConfig {
+        &self.episode.config
     }
 
     /// The episode's record once it ended (goal reached or time out).
@@ -123,7 +129,7 @@ mod tests {
         let dt = 1.0 / cfg.rates.loop_hz as f32;
         let period = cfg.period_ns();
         let mut ctl = Box::new(Controller::new(cfg, policy));
-        let mut robot = SimRobot::new(scenario, 3, &geo);
+        let mut robot = SimRobot::new(scenario, 3, &geo, &EpisodeConfig::default());
         let mut inputs = Box::<StepInputs>::default();
         let mut cmds = Vec::new();
         for k in 0..steps {
@@ -169,7 +175,7 @@ mod tests {
         let file = WeightFile::parse(buf.bytes()).unwrap();
         let geo = Policy::new(&file).unwrap().config().map;
         assert_eq!((geo.rows, geo.cols), (30, 20));
-        let mut robot = SimRobot::new(s, 1, &geo);
+        let mut robot = SimRobot::new(s, 1, &geo, &EpisodeConfig::default());
         let mut inputs = StepInputs::default();
         robot.inputs(1, &mut inputs);
         let m = inputs.map.unwrap();

@@ -13,6 +13,7 @@ use dreamflow_control::recorder::{record_len, LogHeader, Recorder, Timing};
 use dreamflow_control::replay;
 use dreamflow_control::rt::{apply_realtime, monotonic_ns, run_fixed_rate, LoopStats};
 use dreamflow_core::{Dtype, Policy, WeightFile};
+use dreamflow_sim::episode::EpisodeConfig;
 use dreamflow_sim::scenario::Scenario;
 use dreamflow_testkit::fixture::{paper_spec, FloatModel};
 use dreamflow_testkit::AlignedBuf;
@@ -23,6 +24,8 @@ use std::time::Duration;
 pub struct SimTarget {
     /// The scenario.
     pub scenario: Scenario,
+    /// Its time limit, success radius and robot.
+    pub episode: EpisodeConfig,
     /// Seed of the simulator's noise.
     pub seed: u64,
     /// Top-view picture to write at the end.
@@ -113,7 +116,7 @@ pub fn run_loop(
             t.scenario.goal[0],
             t.scenario.goal[1]
         );
-        SimRobot::new(t.scenario, t.seed, &geo)
+        SimRobot::new(t.scenario, t.seed, &geo, &t.episode)
     });
     let ticks = (seconds * cfg.rates.loop_hz).round() as u64;
     // The pose trace grows inside the loop: reserve it up front.
@@ -227,7 +230,7 @@ pub fn run_loop(
             ),
         }
         if let Some(out) = &png {
-            crate::sim::draw(r.scenario(), &r.poses, out)?;
+            crate::sim::draw(r.scenario(), &r.poses, out, r.config())?;
             println!("wrote {}", out.display());
         }
     }

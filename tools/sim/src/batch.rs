@@ -9,12 +9,14 @@
 //! seed, the environment index and the episode index, so a batch is a pure
 //! function of its seed, its configuration and the commands it is given.
 
-use crate::episode::{Episode, EpisodeRecord};
+use crate::episode::{ConfigError, Episode, EpisodeConfig, EpisodeRecord};
 use crate::follower::PathFollower;
+use crate::map_file::MapFileError;
 use crate::robot::TrackingModel;
 use crate::scenario::{self, Scenario};
 use crate::sensing::{MapSpec, Sensor};
 use dreamflow_testkit::rng::SplitMix64;
+use std::fmt;
 
 /// Values per environment in [`Outputs::state`]:
 /// `x, y, yaw, vx, vy, wz, goal_x, goal_y` (pose in the world frame, the
@@ -43,10 +45,16 @@ impl ScenarioSource {
     /// The source called `name`: `training`, `pits`, or a named scenario
     /// (`scenario::by_name`, seeded by `seed`); None for an unknown name.
     pub fn by_name(name: &str, seed: u64) -> Option<Self> {
+        Self::by_name_with(name, seed, &TrackingModel::default())
+    }
+
+    /// [`Self::by_name`], a named generated scenario generated for the
+    /// robot of `model` (`scenario::by_name_with`).
+    pub fn by_name_with(name: &str, seed: u64, model: &TrackingModel) -> Option<Self> {
         Some(match name {
             "training" => Self::Training,
             "pits" => Self::Pits,
-            other => Self::Fixed(scenario::by_name(other, seed)?),
+            other => Self::Fixed(scenario::by_name_with(other, seed, model)?),
         })
     }
 }
@@ -68,7 +76,46 @@ pub struct BatchConfig {
     /// Occlude the extended map too (a study option; off for the CFM's
     /// ground truth).
     pub occlude_extended: bool,
+    /// Time limit, success radius and robot constants of every episode
+    /// (each in its range, `episode::limits`). Generated scenarios are
+    /// generated for this robot; a fixed one is [`scenario::fit`] to it
+    /// when it is not the default robot.
+    pub episode: EpisodeConfig,
 }
+
+/// Why [`BatchEnv::try_new`] refused a configuration.
+#[derive(Debug)]
+pub enum BatchError {
+    /// `envs` outside 1 to [`MAX_ENVS`].
+    Envs(usize),
+    /// `dt` outside (0, [`MAX_DT`]] s.
+    Dt(f32),
+    /// `density` outside 0 to `scenario::MAX_DENSITY`.
+    Density(f32),
+    /// An episode setting outside its range.
+    Setting(ConfigError),
+    /// The fixed scenario does not suit the configured robot (start in
+    /// collision, or no path for its planner).
+    Scenario(MapFileError),
+}
+
+impl fmt::Display for BatchError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Envs(n) => write!(f, "envs must be 1 to {MAX_ENVS}, got {n}"),
+            Self::Dt(dt) => write!(f, "dt must be in (0, {MAX_DT}] s, got {dt}"),
+            Self::Density(d) => write!(
+                f,
+                "density {d} outside 0..={} boxes per m^2",
+                scenario::MAX_DENSITY
+            ),
+            Self::Setting(e) => write!(f, "{e}"),
+            Self::Scenario(e) => write!(f, "the fixed scenario for this robot: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for BatchError {}
 
 impl Default for BatchConfig {
     fn default() -> Self {
@@ -79,6 +126,7 @@ impl Default for BatchConfig {
             source: ScenarioSource::Training,
             dt: 0.02,
             occlude_extended: false,
+            episode: EpisodeConfig::default(),
         }
     }
 }
@@ -174,17 +222,37 @@ fn derive(seed: u64, env: usize, episode: u64, tag: u64) -> u64 {
 }
 
 impl BatchEnv {
+    /// Checks the sizes and settings of `config` (not its scenario source):
+    /// `envs`, `dt`, `density` and the episode settings.
+    pub fn check(config: &BatchConfig) -> Result<(), BatchError> {
+        if !(1..=MAX_ENVS).contains(&config.envs) {
+            return Err(BatchError::Envs(config.envs));
+        }
+        if !(config.dt > 0.0 && config.dt <= MAX_DT) {
+            return Err(BatchError::Dt(config.dt));
+        }
+        if !(0.0..=scenario::MAX_DENSITY).contains(&config.density) {
+            return Err(BatchError::Density(config.density));
+        }
+        config.episode.check().map_err(BatchError::Setting)
+    }
+
     /// A batch, every environment at the start of its first episode.
+    /// Panics on a configuration [`Self::try_new`] refuses.
     pub fn new(config: BatchConfig) -> Self {
-        assert!(
-            (1..=MAX_ENVS).contains(&config.envs),
-            "a batch has 1 to {MAX_ENVS} environments"
-        );
-        assert!(
-            config.dt > 0.0 && config.dt <= MAX_DT,
-            "dt must be in (0, {MAX_DT}] s"
-        );
-        Self::check_density(config.density);
+        Self::try_new(config).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// A batch, every environment at the start of its first episode; or
+    /// why the configuration is refused.
+    pub fn try_new(mut config: BatchConfig) -> Result<Self, BatchError> {
+        Self::check(&config)?;
+        let model = config.episode.model;
+        if model != TrackingModel::default() {
+            if let ScenarioSource::Fixed(sc) = &mut config.source {
+                *sc = scenario::fit(sc.clone(), &model).map_err(BatchError::Scenario)?;
+            }
+        }
         let envs = (0..config.envs)
             .map(|i| Self::start(&config, i, 0))
             .collect();
@@ -197,17 +265,19 @@ impl BatchEnv {
         for i in 0..b.config.envs {
             b.observe(i);
         }
-        b
+        Ok(b)
     }
 
     fn start(config: &BatchConfig, env: usize, episode: u64) -> Env {
         let s = derive(config.seed, env, episode, 1);
+        let model = &config.episode.model;
         let scenario = match &config.source {
-            ScenarioSource::Training => scenario::training(s, config.density),
-            ScenarioSource::Pits => scenario::pits(s, config.density),
+            ScenarioSource::Training => scenario::training_with(s, config.density, model),
+            ScenarioSource::Pits => scenario::pits_with(s, config.density, model),
             ScenarioSource::Fixed(sc) => sc.clone(),
         };
-        let episode_state = Episode::new(scenario, derive(config.seed, env, episode, 2));
+        let seed = derive(config.seed, env, episode, 2);
+        let episode_state = Episode::new(scenario, seed, &config.episode);
         let goal_distance = episode_state.goal_distance();
         Env {
             episode: episode_state,
@@ -303,7 +373,7 @@ impl BatchEnv {
             self.config.envs * 3,
             "one (vx, vy, wz) per environment"
         );
-        let model = TrackingModel::default();
+        let model = self.config.episode.model;
         for (env, cmd) in self.envs.iter_mut().zip(out.chunks_exact_mut(3)) {
             let pose = env.episode.robot.pose;
             let scenario = &env.episode.scenario;
@@ -463,9 +533,13 @@ mod tests {
                 break rec;
             }
         };
-        let (want, _) =
-            crate::follower::run_episode(&scenario::maze_hard(), derive(3, 0, 0, 2), cfg.dt)
-                .unwrap();
+        let (want, _) = crate::follower::run_episode(
+            &scenario::maze_hard(),
+            derive(3, 0, 0, 2),
+            cfg.dt,
+            &EpisodeConfig::default(),
+        )
+        .unwrap();
         assert_eq!(first, want);
         assert!(first.success);
         // Training worlds: 1,500 steps, every environment resets (a new
@@ -490,5 +564,73 @@ mod tests {
             records.len() >= 8 && wins * 10 >= records.len() * 8,
             "{records:?}"
         );
+    }
+
+    #[test]
+    fn episode_settings_reach_every_environment() {
+        // A 5 s limit: standing still, every episode ends after 250 steps.
+        let mut episode = EpisodeConfig {
+            time_limit: 5.0,
+            ..EpisodeConfig::default()
+        };
+        let cfg = BatchConfig {
+            envs: 2,
+            source: ScenarioSource::Fixed(scenario::hallway()),
+            episode,
+            ..BatchConfig::default()
+        };
+        let mut b = BatchEnv::new(cfg.clone());
+        let done = (1..=600).filter(|_| b.step(&[0.0; 6]).done[0] == 1).count();
+        assert_eq!(done, 2);
+        // A slower robot: a smaller speed limit caps the tracked velocity.
+        episode.model.max_speed = [0.3, 0.3, 1.0];
+        let mut b = BatchEnv::new(BatchConfig {
+            episode,
+            ..cfg.clone()
+        });
+        for _ in 0..100 {
+            b.step(&[1.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
+        }
+        let vx = b.outputs().state[3];
+        assert!(vx > 0.25 && vx <= 0.3 * 1.05, "{vx}");
+        // Training worlds are generated for the robot: a wide one fits.
+        episode.model.footprint = [0.9, 0.6];
+        let b = BatchEnv::new(BatchConfig {
+            envs: 3,
+            episode,
+            ..BatchConfig::default()
+        });
+        for i in 0..3 {
+            let s = b.scenario(i);
+            assert!(!crate::Robot::collides(&s.world, &episode.model, &s.start));
+            let l = crate::planner::shortest_path(
+                &s.world,
+                &episode.model,
+                [s.start.x, s.start.y],
+                s.goal,
+            );
+            assert_eq!(l, Some(s.shortest));
+        }
+        // The hallway (0.5 m wide) does not fit a 0.6 m wide robot; bad
+        // values are typed errors.
+        let e = BatchEnv::try_new(BatchConfig {
+            episode,
+            ..cfg.clone()
+        })
+        .err()
+        .unwrap();
+        assert!(matches!(e, BatchError::Scenario(_)), "{e}");
+        episode.success_radius = 0.0;
+        let e = BatchEnv::try_new(BatchConfig {
+            episode,
+            ..cfg.clone()
+        })
+        .err()
+        .unwrap();
+        assert!(e.to_string().contains("success_radius"), "{e}");
+        let e = BatchEnv::try_new(BatchConfig { envs: 0, ..cfg })
+            .err()
+            .unwrap();
+        assert!(matches!(e, BatchError::Envs(0)));
     }
 }

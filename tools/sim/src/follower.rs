@@ -3,6 +3,7 @@
 //! `dreamflow sim run` pictures and gives reference SR/SPL/CR figures; it is
 //! not the DreamFlow policy.
 
+use crate::episode::EpisodeConfig;
 use crate::planner::Plan;
 use crate::robot::{Pose, TrackingModel};
 use crate::scenario::Scenario;
@@ -81,15 +82,23 @@ impl PathFollower {
     }
 }
 
-/// Obstacle clearance (m) the baseline plans with where it can.
+/// Obstacle clearance (m) the baseline plans with where it can (for the
+/// Go2; see [`clearance`]).
 pub const CLEARANCE: f32 = 0.4;
 
+/// The clearance the baseline plans with for `model`: a bit more than the
+/// half length (5 cm), and at least [`CLEARANCE`] (exactly that for the
+/// default robot).
+pub fn clearance(model: &TrackingModel) -> f32 {
+    CLEARANCE.max(model.footprint[0] / 2.0 + 0.05)
+}
+
 /// The baseline's plan in `scenario` from `from` to the goal: kept clear
-/// of obstacles by [`CLEARANCE`] (a bit more than the half length) where
+/// of obstacles by [`clearance`] (a bit more than the half length) where
 /// the map allows it, so the long body does not clip corners; else planned
 /// with the standard inflation. None when the planner finds no path.
 pub fn baseline_plan(scenario: &Scenario, model: &TrackingModel, from: [f32; 2]) -> Option<Plan> {
-    let wide = crate::planner::free_mask_inflated(&scenario.world, model, CLEARANCE);
+    let wide = crate::planner::free_mask_inflated(&scenario.world, model, clearance(model));
     crate::planner::plan_on(&scenario.world, &wide, from, scenario.goal)
         .or_else(|| crate::planner::plan(&scenario.world, model, from, scenario.goal))
 }
@@ -108,17 +117,18 @@ impl PathFollower {
 }
 
 /// Runs one episode of `scenario` with the baseline (robot noise from
-/// `seed`, steps of `dt`); returns its record and the poses, start included.
-/// None when the planner finds no path.
+/// `seed`, steps of `dt`, the time limit, success radius and robot of
+/// `config`); returns its record and the poses, start included. None when
+/// the planner finds no path.
 pub fn run_episode(
     scenario: &Scenario,
     seed: u64,
     dt: f32,
+    config: &EpisodeConfig,
 ) -> Option<(crate::episode::EpisodeRecord, Vec<Pose>)> {
-    let model = TrackingModel::default();
     let s = scenario.start;
-    let mut follower = PathFollower::for_scenario(scenario, &model, [s.x, s.y])?;
-    let mut episode = crate::episode::Episode::new(scenario.clone(), seed);
+    let mut follower = PathFollower::for_scenario(scenario, &config.model, [s.x, s.y])?;
+    let mut episode = crate::episode::Episode::new(scenario.clone(), seed, config);
     let mut poses = vec![episode.robot.pose];
     loop {
         let cmd = follower.command(&episode.robot.pose);
@@ -142,10 +152,11 @@ mod tests {
             scenario::maze_easy(),
             scenario::maze_hard(),
         ] {
-            let (rec, poses) = run_episode(&s, 1, 0.02).unwrap();
+            let (rec, poses) = run_episode(&s, 1, 0.02, &EpisodeConfig::default()).unwrap();
             assert!(rec.success, "{}: {rec:?}", s.name);
             assert!(rec.path >= rec.shortest * 0.9, "{}: {rec:?}", s.name);
             assert_eq!(poses.len() as f32, (rec.time_s / 0.02).round() + 1.0);
         }
+        assert_eq!(clearance(&crate::TrackingModel::default()), CLEARANCE);
     }
 }

@@ -12,11 +12,15 @@
 //! name: maze-easy            # optional; default: the file's stem
 //! start: [1.0, 1.0, 1.5708]  # optional x, y (m), yaw (rad); both start and goal or neither
 //! goal: [1.0, 5.5]           # optional x, y (m)
+//! time_limit: 20.0           # optional episode settings (defaults that explicit values override)
+//! success_radius: 0.4
+//! robot: {tau_lin: 0.15, max_speed: [1.5, 1.0, 2.0]}  # optional robot constants
 //! ```
 //!
 //! Decoding never panics on bad bytes: every failure is a [`MapFileError`]
 //! (fuzzed by `tools/sim/fuzz`).
 
+use crate::episode::{limits, ConfigError, EpisodeSettings, Limit, RobotSettings};
 use crate::world::World;
 use serde::Deserialize;
 use std::fmt;
@@ -59,6 +63,9 @@ pub enum MapFileError {
     Image(ImageError),
     /// Start or goal is unusable (outside, in an obstacle, or unconnected).
     Placement(String),
+    /// An explicit setting laid over the file's (a command-line or Python
+    /// value) is out of range.
+    Setting(ConfigError),
 }
 
 /// Why an image was refused.
@@ -92,6 +99,7 @@ impl fmt::Display for MapFileError {
             Self::Field { key, reason } => write!(f, "scenario YAML key '{key}': {reason}"),
             Self::Image(e) => write!(f, "scenario image: {e}"),
             Self::Placement(e) => write!(f, "scenario start/goal: {e}"),
+            Self::Setting(e) => write!(f, "{e}"),
         }
     }
 }
@@ -130,7 +138,7 @@ impl From<ImageError> for MapFileError {
 }
 
 /// The YAML half of a scenario file, checked.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct MapMeta {
     /// Image path as written (relative to the YAML file).
     pub image: String,
@@ -150,6 +158,9 @@ pub struct MapMeta {
     pub start: Option<[f32; 3]>,
     /// Goal `(x, y)`, if given.
     pub goal: Option<[f32; 2]>,
+    /// The episode settings the file gives (`time_limit`,
+    /// `success_radius`, `robot:`), each in its range.
+    pub settings: EpisodeSettings,
 }
 
 #[derive(Deserialize)]
@@ -169,6 +180,12 @@ struct RawMeta {
     start: Option<Vec<f64>>,
     #[serde(default)]
     goal: Option<Vec<f64>>,
+    #[serde(default)]
+    time_limit: Option<f64>,
+    #[serde(default)]
+    success_radius: Option<f64>,
+    #[serde(default)]
+    robot: Option<RawRobot>,
     // Keys of ROS occupancy maps, accepted and ignored: heights come from
     // height_scale and height_offset.
     #[serde(default)]
@@ -180,6 +197,82 @@ struct RawMeta {
     #[serde(default)]
     #[allow(dead_code)]
     mode: Option<String>,
+}
+
+/// The `robot:` mapping: robot constants (`TrackingModel` fields).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRobot {
+    #[serde(default)]
+    footprint: Option<Vec<f64>>,
+    #[serde(default)]
+    tau_lin: Option<f64>,
+    #[serde(default)]
+    tau_ang: Option<f64>,
+    #[serde(default)]
+    acc_lin: Option<f64>,
+    #[serde(default)]
+    acc_ang: Option<f64>,
+    #[serde(default)]
+    max_speed: Option<Vec<f64>>,
+    #[serde(default)]
+    noise_rel: Option<f64>,
+    #[serde(default)]
+    obstacle_height: Option<f64>,
+}
+
+/// A setting of the file, checked against its range.
+fn setting(limit: &Limit, v: f64) -> Result<f32, MapFileError> {
+    let f = finite(limit.yaml_key, v)?;
+    limit.check(f).map_err(|e| MapFileError::Field {
+        key: limit.yaml_key,
+        reason: format!("{} is outside {}", e.value, limit),
+    })
+}
+
+/// A vector setting of the file, each component against its range.
+fn settings<const N: usize>(
+    key: &'static str,
+    limits: [&Limit; N],
+    v: &[f64],
+) -> Result<[f32; N], MapFileError> {
+    let raw: [f32; N] = vector(key, v)?;
+    let mut out = [0f32; N];
+    for ((o, l), x) in out.iter_mut().zip(limits).zip(raw) {
+        *o = setting(l, x as f64)?;
+    }
+    Ok(out)
+}
+
+fn episode_settings(raw: &RawMeta) -> Result<EpisodeSettings, MapFileError> {
+    use limits::*;
+    let one = |l: &Limit, v: Option<f64>| v.map(|v| setting(l, v)).transpose();
+    let mut out = EpisodeSettings {
+        time_limit: one(&TIME_LIMIT, raw.time_limit)?,
+        success_radius: one(&SUCCESS_RADIUS, raw.success_radius)?,
+        robot: RobotSettings::default(),
+    };
+    if let Some(r) = &raw.robot {
+        out.robot = RobotSettings {
+            footprint: r
+                .footprint
+                .as_deref()
+                .map(|v| settings("robot.footprint", [&FOOTPRINT_LENGTH, &FOOTPRINT_WIDTH], v))
+                .transpose()?,
+            tau_lin: one(&TAU_LIN, r.tau_lin)?,
+            tau_ang: one(&TAU_ANG, r.tau_ang)?,
+            acc_lin: one(&ACC_LIN, r.acc_lin)?,
+            acc_ang: one(&ACC_ANG, r.acc_ang)?,
+            max_speed: r
+                .max_speed
+                .as_deref()
+                .map(|v| settings("robot.max_speed", [&MAX_VX, &MAX_VY, &MAX_WZ], v))
+                .transpose()?,
+            noise_rel: one(&NOISE_REL, r.noise_rel)?,
+            obstacle_height: one(&OBSTACLE_HEIGHT, r.obstacle_height)?,
+        };
+    }
+    Ok(out)
 }
 
 fn finite(key: &'static str, v: f64) -> Result<f32, MapFileError> {
@@ -268,7 +361,9 @@ impl MapMeta {
                 reason: format!("farther than {MAX_ORIGIN} m from 0"),
             });
         }
+        let settings = episode_settings(&raw)?;
         Ok(Self {
+            settings,
             image: raw.image,
             resolution,
             origin: [origin[0], origin[1]],
@@ -306,6 +401,42 @@ impl MapMeta {
                 "start: [{}, {}, {}]\ngoal: [{}, {}]\n",
                 st[0], st[1], st[2], g[0], g[1]
             );
+        }
+        let e = &self.settings;
+        if let Some(t) = e.time_limit {
+            s += &format!("time_limit: {t}\n");
+        }
+        if let Some(r) = e.success_radius {
+            s += &format!("success_radius: {r}\n");
+        }
+        let r = &e.robot;
+        let mut robot = Vec::new();
+        if let Some([l, w]) = r.footprint {
+            robot.push(format!("footprint: [{l}, {w}]"));
+        }
+        for (key, v) in [
+            ("tau_lin", r.tau_lin),
+            ("tau_ang", r.tau_ang),
+            ("acc_lin", r.acc_lin),
+            ("acc_ang", r.acc_ang),
+        ] {
+            if let Some(v) = v {
+                robot.push(format!("{key}: {v}"));
+            }
+        }
+        if let Some([x, y, z]) = r.max_speed {
+            robot.push(format!("max_speed: [{x}, {y}, {z}]"));
+        }
+        for (key, v) in [
+            ("noise_rel", r.noise_rel),
+            ("obstacle_height", r.obstacle_height),
+        ] {
+            if let Some(v) = v {
+                robot.push(format!("{key}: {v}"));
+            }
+        }
+        if !robot.is_empty() {
+            s += &format!("robot: {{{}}}\n", robot.join(", "));
         }
         s
     }
@@ -627,6 +758,27 @@ mod tests {
         let e = MapMeta::from_yaml(&YAML.replace("height_scale: 2.0", "height_scale: 1e30"))
             .unwrap_err();
         assert!(e.to_string().contains("'height_scale'"), "{e}");
+        // Episode settings: in range, round trip, typed errors naming the key.
+        let with = format!(
+            "{YAML}time_limit: 30\nsuccess_radius: 0.5\nrobot: {{footprint: [0.6, 0.3], tau_lin: 0.2, max_speed: [1, 0, 1.5]}}\n"
+        );
+        let m2 = MapMeta::from_yaml(&with).unwrap();
+        let e = &m2.settings;
+        assert_eq!((e.time_limit, e.success_radius), (Some(30.0), Some(0.5)));
+        assert_eq!(e.robot.footprint, Some([0.6, 0.3]));
+        assert_eq!(e.robot.max_speed, Some([1.0, 0.0, 1.5]));
+        assert_eq!((e.robot.tau_lin, e.robot.tau_ang), (Some(0.2), None));
+        assert_eq!(MapMeta::from_yaml(&m2.to_yaml()).unwrap(), m2);
+        bad("time_limit: 0\n", "'time_limit': 0 is outside (0, 600] s");
+        bad("success_radius: 9\n", "'success_radius'");
+        bad(
+            "robot: {tau_lin: -1}\n",
+            "'robot.tau_lin': -1 is outside [0, 2] s",
+        );
+        bad("robot: {max_speed: [1, 1, 40]}\n", "'robot.max_speed[2]'");
+        bad("robot: {max_speed: [1, 1]}\n", "expected 3 numbers");
+        bad("robot: {footprint: [0.01, 0.3]}\n", "'robot.footprint[0]'");
+        bad("robot: {wings: 2}\n", "unknown field `wings`");
         // Names that need quoting survive the round trip.
         let mut named = m.clone();
         named.name = Some("a: b # c".into());

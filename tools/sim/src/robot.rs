@@ -61,6 +61,12 @@ impl Default for TrackingModel {
     }
 }
 
+/// Most sub-steps of one step: enough to keep every footprint point
+/// within half a cell per sub-step for steps up to 1 s, at any accepted
+/// world resolution (0.01 m and up) and any robot within
+/// `episode::limits` (tested).
+pub const MAX_SUBSTEPS: usize = 4096;
+
 /// The robot.
 #[derive(Clone, Debug)]
 pub struct Robot {
@@ -188,7 +194,7 @@ impl Robot {
         // in one, so no obstacle cell can be jumped over.
         let reach = (m.footprint[0].hypot(m.footprint[1])) / 2.0;
         let travel = (real[0].hypot(real[1]) + real[2].abs() * reach) * dt;
-        let n = ((travel / (world.resolution * 0.5)).ceil() as usize).clamp(1, 1000);
+        let n = ((travel / (world.resolution * 0.5)).ceil() as usize).clamp(1, MAX_SUBSTEPS);
         let h = dt / n as f32;
         let (mut blocked, mut turn_blocked) = (false, false);
         for _ in 0..n {
@@ -285,6 +291,23 @@ mod tests {
             }
         }
         assert_eq!(wrap_angle(-PI), PI);
+    }
+
+    #[test]
+    fn the_sub_step_bound_covers_every_accepted_robot() {
+        use crate::episode::limits::*;
+        // The fastest accepted robot, at full noise, in a 1 s step at the
+        // finest accepted resolution.
+        let reach = FOOTPRINT_LENGTH.hi.hypot(FOOTPRINT_WIDTH.hi) / 2.0;
+        let speed = MAX_VX.hi.hypot(MAX_VY.hi) + MAX_WZ.hi * reach;
+        let travel = speed * (1.0 + NOISE_REL.hi) * 1.0;
+        let n = (travel / (0.01 * 0.5)).ceil() as usize;
+        assert!(n <= MAX_SUBSTEPS, "{n}");
+        // The default robot needs far fewer (the bound never clamps it).
+        let m = TrackingModel::default();
+        let reach = m.footprint[0].hypot(m.footprint[1]) / 2.0;
+        let speed = m.max_speed[0].hypot(m.max_speed[1]) + m.max_speed[2] * reach;
+        assert!(speed * (1.0 + m.noise_rel) / 0.005 < 1000.0);
     }
 
     #[test]

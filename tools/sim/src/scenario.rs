@@ -4,6 +4,7 @@
 //! an out-of-distribution set with pits. Every generated scenario comes with
 //! a start and a goal that the planner connects.
 
+use crate::episode::{EpisodeConfig, EpisodeSettings};
 use crate::map_file::{self, MapFileError, MapMeta};
 use crate::planner::shortest_path;
 use crate::robot::{Pose, TrackingModel};
@@ -25,8 +26,14 @@ pub struct Scenario {
     pub shortest: f32,
 }
 
-fn finish(name: &str, world: World, start: Pose, goal: [f32; 2]) -> Option<Scenario> {
-    let shortest = shortest_path(&world, &TrackingModel::default(), [start.x, start.y], goal)?;
+fn finish(
+    name: &str,
+    world: World,
+    start: Pose,
+    goal: [f32; 2],
+    model: &TrackingModel,
+) -> Option<Scenario> {
+    let shortest = shortest_path(&world, model, [start.x, start.y], goal)?;
     Some(Scenario {
         name: name.into(),
         world,
@@ -37,20 +44,20 @@ fn finish(name: &str, world: World, start: Pose, goal: [f32; 2]) -> Option<Scena
 }
 
 /// A free start pose and a goal at least `min_distance` apart, connected by
-/// the planner, with the shortest path's length; None when 200 draws found
-/// none.
+/// the planner, with the shortest path's length, for the robot of `model`;
+/// None when 200 draws found none.
 pub fn sample_start_goal(
     world: &World,
     rng: &mut SplitMix64,
     min_distance: f32,
+    model: &TrackingModel,
 ) -> Option<(Pose, [f32; 2], f32)> {
-    let model = TrackingModel::default();
     let margin = 0.6f32;
     let (lo, hi) = (world.origin, world.extent());
     if hi[0] - lo[0] <= 2.0 * margin || hi[1] - lo[1] <= 2.0 * margin {
         return None;
     }
-    let free = crate::planner::free_mask(world, &model);
+    let free = crate::planner::free_mask(world, model);
     let is_free = |x: f32, y: f32| {
         world
             .cell(x, y)
@@ -69,7 +76,7 @@ pub fn sample_start_goal(
         if (goal[0] - start.x).hypot(goal[1] - start.y) < min_distance
             || !is_free(start.x, start.y)
             || !is_free(goal[0], goal[1])
-            || crate::robot::Robot::collides(world, &model, &start)
+            || crate::robot::Robot::collides(world, model, &start)
         {
             continue;
         }
@@ -104,6 +111,13 @@ fn lower(density: f32) -> f32 {
 /// apart, both free, connected (the world is redrawn until they are; after
 /// 1,000 redraws the density is lowered by 10%).
 pub fn training(seed: u64, density: f32) -> Scenario {
+    training_with(seed, density, &TrackingModel::default())
+}
+
+/// [`training`] for the robot of `model`: start and goal free and
+/// connected for its footprint and obstacle height (the same world as
+/// [`training`] for the default robot).
+pub fn training_with(seed: u64, density: f32, model: &TrackingModel) -> Scenario {
     assert!(
         (0.0..=MAX_DENSITY).contains(&density),
         "density {density} outside 0..={MAX_DENSITY} boxes per m^2"
@@ -121,7 +135,7 @@ pub fn training(seed: u64, density: f32) -> Scenario {
                 rng.uniform(0.3, 1.0),
             );
         }
-        if let Some((start, goal, shortest)) = sample_start_goal(&w, &mut rng, 3.0) {
+        if let Some((start, goal, shortest)) = sample_start_goal(&w, &mut rng, 3.0, model) {
             return Scenario {
                 name: format!("training-{seed}-d{density}"),
                 world: w,
@@ -133,54 +147,91 @@ pub fn training(seed: u64, density: f32) -> Scenario {
     }
     // Too dense to connect a start and a goal: lower the density by 10%
     // (an empty world always succeeds), so the generator never fails.
-    training(seed, lower(density))
+    training_with(seed, lower(density), model)
 }
 
-/// A scenario from a file (`map_file`): the YAML's start and goal, or,
-/// when it has none, a start and goal sampled from `seed` at least 3 m
-/// apart (2 m, then 1 m, in worlds too small for that). Refused when the given start is outside
-/// or in collision, the goal is outside, or the planner finds no path.
+/// A scenario from a file (`map_file`), for the default robot, or for
+/// the robot the file's `robot:` keys describe: [`from_file_with`] without
+/// explicit settings.
 pub fn from_file(path: &std::path::Path, seed: u64) -> Result<Scenario, MapFileError> {
+    from_file_with(path, seed, &EpisodeSettings::default()).map(|(s, _)| s)
+}
+
+/// A scenario from a file (`map_file`) and its episode settings: the
+/// file's `time_limit`, `success_radius` and `robot:` keys over the
+/// defaults, and `explicit` over those (key by key). The start and goal
+/// are the YAML's, or, when it has none, sampled from `seed` at least 3 m
+/// apart (2 m, then 1 m, in worlds too small for that), for that robot.
+/// Refused when a setting is out of range, the floor is not at 0 m, the
+/// given start is outside or in collision, the goal is outside, or the
+/// planner finds no path.
+pub fn from_file_with(
+    path: &std::path::Path,
+    seed: u64,
+    explicit: &EpisodeSettings,
+) -> Result<(Scenario, EpisodeConfig), MapFileError> {
     let (meta, world) = map_file::load(path)?;
-    map_file::check_ground(&world, TrackingModel::default().obstacle_height)?;
+    let config = explicit
+        .over(&meta.settings)
+        .resolve()
+        .map_err(MapFileError::Setting)?;
+    let model = config.model;
+    map_file::check_ground(&world, model.obstacle_height)?;
     let name = meta.name.clone().unwrap_or_else(|| {
         path.file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_else(|| "scenario".into())
     });
-    let model = TrackingModel::default();
-    let (start, goal, _) = match (meta.start, meta.goal) {
-        (Some([x, y, yaw]), Some(goal)) => {
-            let start = Pose { x, y, yaw };
-            if world.cell(x, y).is_none() || world.cell(goal[0], goal[1]).is_none() {
-                return Err(MapFileError::Placement(format!(
-                    "start ({x}, {y}) or goal ({}, {}) is outside the world",
-                    goal[0], goal[1]
-                )));
-            }
-            if crate::robot::Robot::collides(&world, &model, &start) {
-                return Err(MapFileError::Placement(format!(
-                    "the footprint at the start ({x}, {y}, yaw {yaw}) overlaps an obstacle"
-                )));
-            }
-            (start, goal, 0.0)
-        }
+    let start_goal = match (meta.start, meta.goal) {
+        (Some([x, y, yaw]), Some(goal)) => (Pose { x, y, yaw }, goal),
         _ => {
             let mut rng = SplitMix64::new(seed);
-            [3.0, 2.0, 1.0]
+            let (start, goal, _) = [3.0, 2.0, 1.0]
                 .into_iter()
-                .find_map(|d| sample_start_goal(&world, &mut rng, d))
+                .find_map(|d| sample_start_goal(&world, &mut rng, d, &model))
                 .ok_or_else(|| {
                     MapFileError::Placement("no connected free start and goal found".into())
-                })?
+                })?;
+            (start, goal)
         }
     };
-    finish(&name, world, start, goal).ok_or_else(|| {
+    let (start, goal) = start_goal;
+    let scenario = Scenario {
+        name,
+        world,
+        start,
+        goal,
+        shortest: 0.0,
+    };
+    Ok((fit(scenario, &model)?, config))
+}
+
+/// `scenario` for the robot of `model`: refused when the start or goal is
+/// outside the world, the footprint at the start overlaps an obstacle, or
+/// the planner (inflated by this robot's half width) finds no path;
+/// otherwise `shortest` is the planner's for this robot (for the default
+/// robot, a generated scenario comes back unchanged).
+pub fn fit(mut scenario: Scenario, model: &TrackingModel) -> Result<Scenario, MapFileError> {
+    let (start, goal, world) = (scenario.start, scenario.goal, &scenario.world);
+    let Pose { x, y, yaw } = start;
+    if world.cell(x, y).is_none() || world.cell(goal[0], goal[1]).is_none() {
+        return Err(MapFileError::Placement(format!(
+            "start ({x}, {y}) or goal ({}, {}) is outside the world",
+            goal[0], goal[1]
+        )));
+    }
+    if crate::robot::Robot::collides(world, model, &start) {
+        return Err(MapFileError::Placement(format!(
+            "the footprint at the start ({x}, {y}, yaw {yaw}) overlaps an obstacle"
+        )));
+    }
+    scenario.shortest = shortest_path(world, model, [x, y], goal).ok_or_else(|| {
         MapFileError::Placement(format!(
-            "the planner finds no path from ({}, {}) to ({}, {})",
-            start.x, start.y, goal[0], goal[1]
+            "the planner finds no path from ({x}, {y}) to ({}, {})",
+            goal[0], goal[1]
         ))
-    })
+    })?;
+    Ok(scenario)
 }
 
 /// Writes `scenario` as a scenario file (YAML at `path`, PNG beside it),
@@ -196,6 +247,7 @@ pub fn to_file(scenario: &Scenario, path: &std::path::Path) -> Result<(), MapFil
         name: Some(scenario.name.clone()),
         start: Some([scenario.start.x, scenario.start.y, scenario.start.yaw]),
         goal: Some(scenario.goal),
+        ..MapMeta::default()
     };
     map_file::save(path, &scenario.world, meta)
 }
@@ -204,6 +256,14 @@ pub fn to_file(scenario: &Scenario, path: &std::path::Path) -> Result<(), MapFil
 /// `training-<density>` and `pits-<density>` (seeded by `seed`; density
 /// up to [`MAX_DENSITY`]).
 pub fn by_name(name: &str, seed: u64) -> Option<Scenario> {
+    by_name_with(name, seed, &TrackingModel::default())
+}
+
+/// [`by_name`], the generated scenarios (`training-<density>`,
+/// `pits-<density>`) generated for the robot of `model`; the fixed ones
+/// (hallway, mazes) are as designed, for the default robot ([`fit`] them
+/// to another).
+pub fn by_name_with(name: &str, seed: u64, model: &TrackingModel) -> Option<Scenario> {
     let density = |prefix: &str| {
         name.strip_prefix(prefix)?
             .parse::<f32>()
@@ -216,9 +276,9 @@ pub fn by_name(name: &str, seed: u64) -> Option<Scenario> {
         "maze-hard" => maze_hard(),
         _ => {
             if let Some(d) = density("training-") {
-                training(seed, d)
+                training_with(seed, d, model)
             } else if let Some(d) = density("pits-") {
-                pits(seed, d)
+                pits_with(seed, d, model)
             } else {
                 return None;
             }
@@ -242,6 +302,7 @@ pub fn hallway() -> Scenario {
             yaw: 0.0,
         },
         [9.5, 1.95],
+        &TrackingModel::default(),
     )
     .expect("hallway is solvable")
 }
@@ -276,6 +337,7 @@ pub fn maze_easy() -> Scenario {
             yaw: std::f32::consts::FRAC_PI_2,
         },
         [1.0, 5.5],
+        &TrackingModel::default(),
     )
     .expect("solvable")
 }
@@ -293,6 +355,7 @@ pub fn maze_hard() -> Scenario {
             yaw: std::f32::consts::FRAC_PI_2,
         },
         [5.5, 1.0],
+        &TrackingModel::default(),
     )
     .expect("solvable")
 }
@@ -300,13 +363,19 @@ pub fn maze_hard() -> Scenario {
 /// Out of distribution: a training world of `density` with pits
 /// (0.3-0.8 m deep, 0.3-1.0 m wide) instead of boxes for half the obstacles.
 pub fn pits(seed: u64, density: f32) -> Scenario {
+    pits_with(seed, density, &TrackingModel::default())
+}
+
+/// [`pits`] for the robot of `model` (as [`training_with`]).
+pub fn pits_with(seed: u64, density: f32, model: &TrackingModel) -> Scenario {
     let n = (density / 2.0 * 64.0).round() as usize;
     // A training world of half the density (the first from `seed`, then
     // further ones), dug with pits until start and goal stay connected.
     for base in 0..PIT_BASES {
-        let s = training(
+        let s = training_with(
             seed.wrapping_add(base.wrapping_mul(0x9E37_79B9)),
             density / 2.0,
+            model,
         );
         let mut rng = SplitMix64::new(seed ^ 0x9E37 ^ base.wrapping_mul(0xA5A5));
         for _ in 0..100 {
@@ -320,15 +389,15 @@ pub fn pits(seed: u64, density: f32) -> Scenario {
                     -rng.uniform(0.3, 0.8),
                 );
             }
-            let start_free =
-                !crate::robot::Robot::collides(&w, &TrackingModel::default(), &s.start);
+            let start_free = !crate::robot::Robot::collides(&w, model, &s.start);
             if start_free {
-                if let Some(ok) = finish(&format!("pits-{seed}-d{density}"), w, s.start, s.goal) {
+                let name = format!("pits-{seed}-d{density}");
+                if let Some(ok) = finish(&name, w, s.start, s.goal, model) {
                     return ok;
                 }
             }
         }
     }
     // As for `training`: lower the density by 10%.
-    pits(seed, lower(density))
+    pits_with(seed, lower(density), model)
 }

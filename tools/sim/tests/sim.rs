@@ -262,11 +262,11 @@ fn generated_scenarios_are_solvable() {
 
 #[test]
 fn episode_metrics() {
-    use dreamflow_sim::episode::{metrics, Episode};
+    use dreamflow_sim::episode::{metrics, Episode, EpisodeConfig};
     use dreamflow_sim::scenario::hallway;
     let s = hallway();
     // Drive straight down the hallway: success, SPL close to 1, no collision.
-    let mut ep = Episode::new(s.clone(), 1);
+    let mut ep = Episode::new(s.clone(), 1, &EpisodeConfig::default());
     let rec = loop {
         if let Some(r) = ep.step([0.8, 0.0, 0.0], 0.02) {
             break r;
@@ -275,7 +275,7 @@ fn episode_metrics() {
     assert!(rec.success, "{rec:?}");
     assert_eq!(rec.collisions, 0);
     // Standing still: failure at the time limit.
-    let mut ep = Episode::new(s.clone(), 1);
+    let mut ep = Episode::new(s.clone(), 1, &EpisodeConfig::default());
     let fail = loop {
         if let Some(r) = ep.step([0.0; 3], 0.02) {
             break r;
@@ -378,6 +378,74 @@ fn bad_scenario_files_are_typed_errors() {
         "image: tiny.pgm\nresolution: 0.1\norigin: [0, 0, 0]\nheight_scale: 1\n".into(),
     );
     assert!(matches!(e, MapFileError::Placement(_)), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn scenario_file_settings_are_defaults_that_explicit_values_override() {
+    use dreamflow_sim::episode::{limits, EpisodeConfig, EpisodeSettings};
+    use dreamflow_sim::map_file::MapFileError;
+    use dreamflow_sim::scenario::{from_file, from_file_with};
+    let dir = std::env::temp_dir().join(format!("dfsim-settings-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(scenarios_dir().join("rooms.pgm"), dir.join("rooms.pgm")).unwrap();
+    let base = std::fs::read_to_string(scenarios_dir().join("rooms.yaml")).unwrap();
+    let path = dir.join("small-robot.yaml");
+    std::fs::write(
+        &path,
+        format!("{base}time_limit: 10\nsuccess_radius: 0.6\nrobot: {{footprint: [0.5, 0.25], tau_lin: 0.2}}\n"),
+    )
+    .unwrap();
+    let (s, c) = from_file_with(&path, 1, &EpisodeSettings::default()).unwrap();
+    assert_eq!((c.time_limit, c.success_radius), (10.0, 0.6));
+    assert_eq!((c.model.footprint, c.model.tau_lin), ([0.5, 0.25], 0.2));
+    assert_eq!(c.model.tau_ang, EpisodeConfig::default().model.tau_ang);
+    assert_eq!(from_file(&path, 1).unwrap(), s);
+    // The start, goal and shortest path are for the file's robot.
+    let l =
+        dreamflow_sim::planner::shortest_path(&s.world, &c.model, [s.start.x, s.start.y], s.goal);
+    assert_eq!(l, Some(s.shortest));
+    // Explicit values win, key by key.
+    let explicit = EpisodeSettings {
+        time_limit: Some(15.0),
+        ..Default::default()
+    };
+    let (_, c2) = from_file_with(&path, 1, &explicit).unwrap();
+    assert_eq!((c2.time_limit, c2.success_radius), (15.0, 0.6));
+    assert_eq!(c2.model, c.model);
+    // An explicit value out of range is a typed error naming it.
+    let bad = EpisodeSettings {
+        success_radius: Some(0.01),
+        ..Default::default()
+    };
+    match from_file_with(&path, 1, &bad) {
+        Err(MapFileError::Setting(e)) => assert_eq!(e.limit, limits::SUCCESS_RADIUS),
+        other => panic!("{other:?}"),
+    }
+    // Unknown robot keys are refused; so is a file's value out of range.
+    std::fs::write(&path, format!("{base}robot: {{legs: 4}}\n")).unwrap();
+    let e = from_file(&path, 1).unwrap_err();
+    assert!(e.to_string().contains("unknown field `legs`"), "{e}");
+    std::fs::write(&path, format!("{base}time_limit: 1000\n")).unwrap();
+    let e = from_file(&path, 1).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            MapFileError::Field {
+                key: "time_limit",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // The shipped hallway has no room for a 0.6 m wide robot.
+    let hall = std::fs::read_to_string(scenarios_dir().join("hallway.yaml")).unwrap();
+    std::fs::copy(scenarios_dir().join("hallway.png"), dir.join("hallway.png")).unwrap();
+    std::fs::write(&path, format!("{hall}robot: {{footprint: [0.9, 0.6]}}\n")).unwrap();
+    assert!(matches!(
+        from_file(&path, 1),
+        Err(MapFileError::Placement(_))
+    ));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

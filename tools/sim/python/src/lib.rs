@@ -5,8 +5,9 @@
 //! released (construction, which generates or loads scenarios, holds it).
 
 use dreamflow_sim::batch::{
-    BatchConfig, BatchEnv as RustBatch, Outputs, ScenarioSource, MAX_DT, MAX_ENVS, STATE_LEN,
+    BatchConfig, BatchEnv as RustBatch, Outputs, ScenarioSource, STATE_LEN,
 };
+use dreamflow_sim::episode::{limits, EpisodeConfig, EpisodeSettings, RobotSettings};
 use dreamflow_sim::scenario;
 use dreamflow_sim::MapSpec;
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
@@ -14,17 +15,27 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-fn source(name: &str, seed: u64, file: Option<&str>) -> PyResult<ScenarioSource> {
+/// The scenario source and the episode settings: the explicit ones over a
+/// scenario file's over the defaults.
+fn source(
+    name: &str,
+    seed: u64,
+    file: Option<&str>,
+    explicit: &EpisodeSettings,
+) -> PyResult<(ScenarioSource, EpisodeConfig)> {
+    let value_error = |e: String| PyValueError::new_err(e);
     if let Some(f) = file {
-        return scenario::from_file(std::path::Path::new(f), seed)
-            .map(ScenarioSource::Fixed)
-            .map_err(|e| PyValueError::new_err(e.to_string()));
+        return scenario::from_file_with(std::path::Path::new(f), seed, explicit)
+            .map(|(s, c)| (ScenarioSource::Fixed(s), c))
+            .map_err(|e| value_error(e.to_string()));
     }
-    ScenarioSource::by_name(name, seed).ok_or_else(|| {
-        PyValueError::new_err(format!(
+    let config = explicit.resolve().map_err(|e| value_error(e.to_string()))?;
+    let src = ScenarioSource::by_name_with(name, seed, &config.model).ok_or_else(|| {
+        value_error(format!(
             "unknown scenario source `{name}`: training, pits, hallway, maze-easy, maze-hard, training-<density>, pits-<density>"
         ))
-    })
+    })?;
+    Ok((src, config))
 }
 
 fn check_density(density: f32) -> PyResult<()> {
@@ -69,10 +80,20 @@ fn outputs_dict<'py>(py: Python<'py>, out: &Outputs, n: usize) -> PyResult<Bound
 #[pymethods]
 impl BatchEnv {
     /// `BatchEnv(envs, seed, density=0.2, source="training", dt=0.02,
-    /// occlude_extended=False, file=None)`; `source` is training, pits or a
-    /// named scenario; `file` a scenario YAML used for every episode.
+    /// occlude_extended=False, file=None, time_limit=None,
+    /// success_radius=None, footprint=None, tau_lin=None, tau_ang=None,
+    /// acc_lin=None, acc_ang=None, max_speed=None, noise_rel=None,
+    /// obstacle_height=None)`; `source` is training, pits or a named
+    /// scenario; `file` a scenario YAML used for every episode. The episode
+    /// settings default to the scenario file's, else to 20 s, 0.4 m and the
+    /// Go2; each has a range (`SETTING_RANGES`), ValueError outside it.
     #[new]
-    #[pyo3(signature = (envs, seed, density=0.2, source="training", dt=0.02, occlude_extended=false, file=None))]
+    #[pyo3(signature = (
+        envs, seed, density=0.2, source="training", dt=0.02, occlude_extended=false, file=None,
+        *, time_limit=None, success_radius=None, footprint=None, tau_lin=None, tau_ang=None,
+        acc_lin=None, acc_ang=None, max_speed=None, noise_rel=None, obstacle_height=None
+    ))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         envs: usize,
         seed: u64,
@@ -81,29 +102,73 @@ impl BatchEnv {
         dt: f32,
         occlude_extended: bool,
         file: Option<&str>,
+        time_limit: Option<f32>,
+        success_radius: Option<f32>,
+        footprint: Option<[f32; 2]>,
+        tau_lin: Option<f32>,
+        tau_ang: Option<f32>,
+        acc_lin: Option<f32>,
+        acc_ang: Option<f32>,
+        max_speed: Option<[f32; 3]>,
+        noise_rel: Option<f32>,
+        obstacle_height: Option<f32>,
     ) -> PyResult<Self> {
-        if !(1..=MAX_ENVS).contains(&envs) {
-            return Err(PyValueError::new_err(format!(
-                "envs must be 1 to {MAX_ENVS}, got {envs}"
-            )));
-        }
-        if !(dt > 0.0 && dt <= MAX_DT) {
-            return Err(PyValueError::new_err(format!(
-                "dt must be in (0, {MAX_DT}] s, got {dt}"
-            )));
-        }
-        check_density(density)?;
-        let src = self::source(source, seed, file)?;
-        Ok(Self {
-            inner: RustBatch::new(BatchConfig {
-                envs,
-                seed,
-                density,
-                source: src,
-                dt,
-                occlude_extended,
-            }),
-        })
+        let explicit = EpisodeSettings {
+            time_limit,
+            success_radius,
+            robot: RobotSettings {
+                footprint,
+                tau_lin,
+                tau_ang,
+                acc_lin,
+                acc_ang,
+                max_speed,
+                noise_rel,
+                obstacle_height,
+            },
+        };
+        explicit
+            .check()
+            .map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let mut config = BatchConfig {
+            envs,
+            seed,
+            density,
+            dt,
+            occlude_extended,
+            ..BatchConfig::default()
+        };
+        // Refuse bad sizes before loading or generating anything.
+        RustBatch::check(&config).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let (src, episode) = self::source(source, seed, file, &explicit)?;
+        config.source = src;
+        config.episode = episode;
+        let inner = RustBatch::try_new(config).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        Ok(Self { inner })
+    }
+
+    /// The episode settings in force: a dict with time_limit (s),
+    /// success_radius (m), footprint (length, width; m), tau_lin, tau_ang
+    /// (s), acc_lin (m/s^2), acc_ang (rad/s^2), max_speed (vx, vy, wz),
+    /// noise_rel and obstacle_height (m).
+    fn episode_config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let c = &self.inner.config().episode;
+        let m = &c.model;
+        let d = PyDict::new(py);
+        d.set_item("time_limit", c.time_limit)?;
+        d.set_item("success_radius", c.success_radius)?;
+        d.set_item("footprint", (m.footprint[0], m.footprint[1]))?;
+        d.set_item("tau_lin", m.tau_lin)?;
+        d.set_item("tau_ang", m.tau_ang)?;
+        d.set_item("acc_lin", m.acc_lin)?;
+        d.set_item("acc_ang", m.acc_ang)?;
+        d.set_item(
+            "max_speed",
+            (m.max_speed[0], m.max_speed[1], m.max_speed[2]),
+        )?;
+        d.set_item("noise_rel", m.noise_rel)?;
+        d.set_item("obstacle_height", m.obstacle_height)?;
+        Ok(d)
     }
 
     /// Number of environments.
@@ -219,5 +284,10 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     )?;
     m.add("SUCCESS_RADIUS", dreamflow_sim::episode::SUCCESS_RADIUS)?;
     m.add("TIME_LIMIT_S", dreamflow_sim::episode::TIME_LIMIT_S)?;
+    let ranges = PyDict::new(m.py());
+    for l in limits::ALL {
+        ranges.set_item(l.key, l.to_string())?;
+    }
+    m.add("SETTING_RANGES", ranges)?;
     Ok(())
 }

@@ -178,3 +178,48 @@ def test_follower_commands_reach_the_goals():
         if o["done"][0]:
             break
     assert o["done"][0] == 1 and o["success"][0] == 1
+
+
+def test_episode_settings_kwargs_ranges_and_precedence(tmp_path):
+    cfg = ds.BatchEnv(1, 0).episode_config()
+    assert cfg["time_limit"] == ds.TIME_LIMIT_S == 20.0
+    assert abs(cfg["success_radius"] - ds.SUCCESS_RADIUS) < 1e-7
+    assert len(cfg["footprint"]) == 2 and len(cfg["max_speed"]) == 3
+    assert set(ds.SETTING_RANGES) >= {"time_limit", "success_radius", "tau_lin", "max_speed[2]"}
+    # A 1 s limit: standing still, the episode ends after 51 steps of 0.02 s
+    # (the f32 sum of 50 steps falls just short of 1 s).
+    env = ds.BatchEnv(1, 0, source="hallway", time_limit=1.0)
+    ends = [k for k in range(120) if env.step(np.zeros((1, 3), np.float32))["done"][0]]
+    assert ends == [50, 101]
+    # A slower robot.
+    env = ds.BatchEnv(1, 0, source="hallway", max_speed=(0.3, 0.3, 1.0), tau_lin=0.0)
+    for _ in range(20):
+        o = env.step(np.float32([[1.0, 0.0, 0.0]]))
+    assert 0.25 < o["state"][0, 3] <= 0.3 * 1.05
+    # Out of range: ValueError naming the key and the range.
+    for kw, msg in [
+        ({"time_limit": 700.0}, r"time_limit = 700 is outside \(0, 600\] s"),
+        ({"time_limit": 0.0}, "time_limit"),
+        ({"success_radius": 0.01}, r"success_radius = 0.01 is outside \[0.05, 5\] m"),
+        ({"footprint": (3.0, 0.3)}, r"footprint\[0\]"),
+        ({"max_speed": (1.0, 1.0, 9.0)}, r"max_speed\[2\]"),
+        ({"noise_rel": float("nan")}, "noise_rel"),
+        ({"obstacle_height": 2.0}, "obstacle_height"),
+    ]:
+        with pytest.raises(ValueError, match=msg):
+            ds.BatchEnv(1, 0, **kw)
+    with pytest.raises(ValueError, match="for this robot"):
+        ds.BatchEnv(1, 0, source="hallway", footprint=(0.9, 0.6))
+    # A scenario file's settings are defaults; explicit kwargs override them.
+    (tmp_path / "rooms.pgm").write_bytes((ROOT / "tools/sim/scenarios/rooms.pgm").read_bytes())
+    base = (ROOT / "tools/sim/scenarios/rooms.yaml").read_text()
+    f = tmp_path / "r.yaml"
+    f.write_text(base + "time_limit: 5\nsuccess_radius: 0.6\nrobot: {tau_lin: 0.2}\n")
+    cfg = ds.BatchEnv(1, 3, file=str(f)).episode_config()
+    assert (cfg["time_limit"], cfg["tau_lin"]) == (5.0, np.float32(0.2))
+    assert abs(cfg["success_radius"] - 0.6) < 1e-7
+    cfg = ds.BatchEnv(1, 3, file=str(f), time_limit=7.0).episode_config()
+    assert cfg["time_limit"] == 7.0 and abs(cfg["success_radius"] - 0.6) < 1e-7
+    f.write_text(base + "time_limit: 5000\n")
+    with pytest.raises(ValueError, match="'time_limit'"):
+        ds.BatchEnv(1, 3, file=str(f))

@@ -11,12 +11,17 @@ Example::
     env = ds.BatchEnv(envs=8, seed=0, density=0.2)
     obs = env.observations()           # local (8, 30, 20), extended (8, 60, 40), ...
     obs = env.step(np.zeros((8, 3), np.float32))
+    cmd = env.follower_commands()      # the privileged baseline's (8, 3) commands
+
+Episode settings (time limit, success radius, robot constants) are keyword
+arguments of ``BatchEnv``; ``SETTING_RANGES`` gives their ranges.
 """
 
 from ._native import (
     EXTENDED_SHAPE,
     LOCAL_SHAPE,
     RESOLUTION,
+    SETTING_RANGES,
     STATE_FIELDS,
     SUCCESS_RADIUS,
     TIME_LIMIT_S,
@@ -28,6 +33,7 @@ __all__ = [
     "EXTENDED_SHAPE",
     "LOCAL_SHAPE",
     "RESOLUTION",
+    "SETTING_RANGES",
     "STATE_FIELDS",
     "SUCCESS_RADIUS",
     "TIME_LIMIT_S",
