@@ -89,6 +89,8 @@ def load_state_dict(path: str | Path) -> dict[str, np.ndarray]:
     obj = torch.load(str(path), map_location="cpu", weights_only=True)
     if isinstance(obj, dict) and "model_state_dict" in obj:
         obj = obj["model_state_dict"]
+    elif isinstance(obj, dict) and "actor_state_dict" in obj:
+        obj = rsl_rl_actor(obj)
     if not isinstance(obj, dict):
         raise CheckpointError(f"{path}: not a state dict")
     out = {}
@@ -99,6 +101,47 @@ def load_state_dict(path: str | Path) -> dict[str, np.ndarray]:
             raise CheckpointError(f"{k}: dtype {v.dtype} is not a float type")
         out[k] = v.detach().to(torch.float32).cpu().numpy()
     return out
+
+
+#: rsl_rl's `EmpiricalNormalization` computes `(x - mean) / (std + eps)` with this default eps.
+RSL_RL_NORMALIZER_EPS = 1e-2
+
+
+def rsl_rl_actor(ckpt: dict) -> dict:
+    """The deployable part of an rsl_rl (>= 5) checkpoint as written by
+    `OnPolicyRunner.save`: `actor_state_dict` under the prefix `actor.`
+    (its MLP is `actor.mlp.{0,2,4..}`). The critic, the optimizer state and
+    the iteration are not deployed and are dropped. The action
+    distribution's `std_param`/`log_std_param` stay (key maps ignore them:
+    deployment uses the mean). An empirical observation normalizer
+    (`obs_normalizer._mean`, `_std`) is folded into the first layer,
+    exactly: `W' = W / (std + eps)`, `b' = b - W' mean`."""
+    actor = dict(ckpt["actor_state_dict"])
+    if "obs_normalizer._mean" in actor:
+        mean = actor.pop("obs_normalizer._mean").reshape(-1).double()
+        std = actor.pop("obs_normalizer._std").reshape(-1).double()
+        actor.pop("obs_normalizer._var", None)
+        actor.pop("obs_normalizer.count", None)
+        w, b = actor.get("mlp.0.weight"), actor.get("mlp.0.bias")
+        if w is None or b is None:
+            raise CheckpointError("rsl_rl actor: normalizer present but no first layer `mlp.0`")
+        if w.shape[1] != mean.shape[0]:
+            raise CheckpointError(
+                f"rsl_rl actor: normalizer width {mean.shape[0]} does not match `mlp.0.weight` {tuple(w.shape)}"
+            )
+        w2 = w.double() / (std + RSL_RL_NORMALIZER_EPS)[None, :]
+        actor["mlp.0.weight"] = w2.float()
+        actor["mlp.0.bias"] = (b.double() - w2 @ mean).float()
+    return {f"actor.{k}": v for k, v in actor.items()}
+
+
+def merge(base: dict[str, np.ndarray], state: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """`state` over `base` (for example an rsl_rl policy over the part-1
+    encoders); a key in both is refused."""
+    both = sorted(set(base) & set(state))
+    if both:
+        raise CheckpointError(f"--base: tensor `{both[0]}` is in both the checkpoint and the base")
+    return {**base, **state}
 
 
 def map_keys(state: dict[str, np.ndarray], key_map: KeyMap) -> tuple[dict[str, np.ndarray], dict[str, str]]:

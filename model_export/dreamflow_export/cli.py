@@ -37,6 +37,8 @@ def _load(args) -> tuple:
     cfg = config.load(args.config)
     key_map = checkpoint.load_key_map(args.key_map) if args.key_map else checkpoint.DEFAULT_KEY_MAP
     state = checkpoint.load_state_dict(args.checkpoint)
+    if getattr(args, "base", None):
+        state = checkpoint.merge(checkpoint.load_state_dict(args.base), state)
     weights, origin = checkpoint.map_keys(state, key_map)
     return cfg, weights, origin
 
@@ -110,6 +112,7 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("--dtype", default="f32", choices=["f32", "f16", "int8"])
     c.add_argument("--layer-dtype", action="append", default=[], metavar="NET[.LAYER]=DTYPE")
     c.add_argument("--key-map")
+    c.add_argument("--base", help="state dict with the networks the checkpoint lacks (e.g. part-1 encoders)")
     c.add_argument("--calibration", help=".npz with raw `map` and `history` arrays")
     c.add_argument("--calibration-samples", type=int, default=256)
     c.add_argument("--report", help="also write the report as JSON")
@@ -122,6 +125,7 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--config", required=True)
     g.add_argument("--out", required=True)
     g.add_argument("--key-map")
+    g.add_argument("--base", help="state dict with the networks the checkpoint lacks")
     g.add_argument("--cases", type=int, default=16)
     g.add_argument("--seed", type=int, default=0)
     g.set_defaults(func=cmd_golden)

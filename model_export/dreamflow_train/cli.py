@@ -9,10 +9,15 @@ fails, 2 on bad usage.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
-from .part1 import ROOT
+# OpenMP threads that spin while waiting collapse (20x measured) when a
+# compiler or another process holds a core; passive waiting costs little.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+ROOT = Path(__file__).resolve().parents[2]  # the repository
 
 
 def _summary(res: dict) -> str:

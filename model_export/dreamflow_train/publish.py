@@ -80,6 +80,8 @@ def publish(p, models: dict, preds: dict, res: dict, dest: Path) -> None:
         shutil.copyfile(exp / f"report-{dtype}.json", dest / f"convert-report-{dtype}.json")
     ck = dest / "checkpoints"
     ck.mkdir(exist_ok=True)
+    # the deployed networks in `models.DreamFlowModel` naming (zero actor): the base part 2 exports over
+    shutil.copyfile(exp / "dreamflow-part1.pt", ck / "deployment.pt")
     for k in ("local", "extended", "context"):
         torch.save(models[k].state_dict(), ck / f"{'vae_' if k != 'context' else ''}{k}.pt")
     for k, m in preds.items():
@@ -109,7 +111,7 @@ trains the actor on top of these frozen networks and ships the policy files.
 |---|---|
 | `dreamflow-go2-repr-f32.dfw`, `dreamflow-go2-repr-int8.dfw` | the runtime's weight file ([format](../../docs/weight-file.md)), config `model_export/{s.model_config}` |
 | `convert-report-*.json` | the exporter's quantization report |
-| `checkpoints/*.pt` | PyTorch state dicts (`dreamflow_train.nets`): `vae_local`, `vae_extended`, `context`, `predictor_{{mlp,fm,ddpm,cfm}}` |
+| `checkpoints/*.pt` | PyTorch state dicts (`dreamflow_train.nets`): `vae_local`, `vae_extended`, `context`, `predictor_{{mlp,fm,ddpm,cfm}}`; `deployment.pt`, the deployed networks as `dreamflow_export.models.DreamFlowModel` (zero actor) |
 | `results.json` | every figure of the run that wrote this folder |
 
 ## Data

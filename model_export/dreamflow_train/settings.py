@@ -127,3 +127,44 @@ def load(path: str | Path | None, smoke_mode: bool) -> Settings:
         else:
             setattr(s, k, type(cur)(v))
     return s
+
+
+@dataclass
+class Ppo:
+    """Part 2: PPO (rsl_rl) on the navigation task (docs/training.md, "Part 2")."""
+
+    envs: int = 256
+    policy_every: int = 5  # 10 Hz policy at the 50 Hz loop
+    iterations: int = 600
+    steps_per_env: int = 32  # rollout length per iteration (3.2 s)
+    learning_rate: float = 1e-3
+    schedule: str = "adaptive"  # rsl_rl's KL-adaptive learning rate
+    desired_kl: float = 0.01
+    entropy_coef: float = 0.005
+    gamma: float = 0.99
+    lam: float = 0.95
+    learning_epochs: int = 5
+    mini_batches: int = 4
+    clip_param: float = 0.2
+    value_loss_coef: float = 1.0
+    max_grad_norm: float = 1.0
+    init_std: float = 0.5
+    actor_hidden: tuple[int, ...] = (256, 128)  # the weight file's actor: 256 ELU, 128 ELU, 3 identity
+    critic_hidden: tuple[int, ...] = (512, 256, 128)
+    critic_obs_normalization: bool = True
+    smooth_weight: float = 0.05
+    density_start: float = 0.1
+    density_step: float = 0.05
+    density_max: float = 0.5
+    curriculum_sr: float = 0.8  # raise the density when the success rate over the window reaches this
+    curriculum_window: int = 256  # episodes
+    save_interval: int = 50
+    seed_baseline: int = 11
+    seed_dreamflow: int = 12
+    eval_episodes: int = 1000
+    eval_seed: int = 1
+    threads_per_policy: int = 1  # the two policies train side by side, one core each
+
+
+def smoke_ppo() -> Ppo:
+    return Ppo(envs=16, iterations=3, steps_per_env=8, eval_episodes=4, save_interval=1, curriculum_window=8)
