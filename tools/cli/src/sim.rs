@@ -139,8 +139,14 @@ pub enum SimCommand {
         #[arg(long, default_value_t = 0.2)]
         density: f32,
         /// training, pits, or a named scenario for every episode.
-        #[arg(long, default_value = "training")]
+        #[arg(long, default_value = "training", conflicts_with = "file")]
         source: String,
+        /// A scenario file (YAML + image) for every episode instead, as
+        /// `BatchEnv(file=...)` loads it (start and goal, when the file has
+        /// none, sampled from the batch seed; its episode settings are
+        /// defaults the flags override).
+        #[arg(long)]
+        file: Option<PathBuf>,
         /// Commands: steps x envs x 3 little-endian f32.
         #[arg(long)]
         commands: PathBuf,
@@ -285,12 +291,12 @@ pub fn run(cmd: SimCommand) -> Result<(), String> {
             seed,
             density,
             source: src,
+            file,
             commands,
             out,
             settings,
         } => {
             let explicit = settings.settings()?;
-            let config = explicit.resolve().map_err(|e| e.to_string())?;
             let bytes =
                 std::fs::read(&commands).map_err(|e| format!("{}: {e}", commands.display()))?;
             if !(1..=dreamflow_sim::batch::MAX_ENVS).contains(&envs) {
@@ -317,11 +323,22 @@ pub fn run(cmd: SimCommand) -> Result<(), String> {
                 .chunks_exact(4)
                 .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
                 .collect();
+            let (source, config) = match &file {
+                Some(f) => {
+                    let (s, config) =
+                        scenario::from_file_with(f, seed, &explicit).map_err(|e| e.to_string())?;
+                    (ScenarioSource::Fixed(s), config)
+                }
+                None => {
+                    let config = explicit.resolve().map_err(|e| e.to_string())?;
+                    (source(&src, seed, &config.model)?, config)
+                }
+            };
             let mut batch = BatchEnv::try_new(BatchConfig {
                 envs,
                 seed,
                 density,
-                source: source(&src, seed, &config.model)?,
+                source,
                 episode: config,
                 ..BatchConfig::default()
             })

@@ -125,3 +125,57 @@ fn trace_takes_episode_settings() {
     assert_eq!(trace(&["--time-limit", "20"]), a, "the default, explicitly");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn trace_takes_a_scenario_file() {
+    let dir = temp_dir("trace-file");
+    let cmds = zero_commands(&dir, 60, 3);
+    let cmd_arg = cmds.to_str().unwrap().to_string();
+    let trace = |args: &[&str]| {
+        let out = dir.join("t.bin");
+        let mut all = vec!["sim", "trace", "--envs", "3", "--seed", "4"];
+        all.extend_from_slice(args);
+        all.extend_from_slice(&["--commands", &cmd_arg, "--out", out.to_str().unwrap()]);
+        ok(&all);
+        std::fs::read(out).unwrap()
+    };
+    let scenarios = root().join("tools/sim/scenarios");
+    // The shipped maze file holds the generated maze's heights exactly (0
+    // and 1 m are the PNG's end points): the same bytes as by name.
+    let maze = scenarios.join("maze-hard.yaml");
+    let by_file = trace(&["--file", maze.to_str().unwrap()]);
+    assert_eq!(by_file, trace(&["--source", "maze-hard"]));
+    // A file without start and goal: they come from the batch seed.
+    let rooms = scenarios.join("rooms.yaml");
+    let a = trace(&["--file", rooms.to_str().unwrap()]);
+    assert_eq!(a, trace(&["--file", rooms.to_str().unwrap()]));
+    assert_ne!(a, by_file);
+    // --file and --source exclude each other; a bad file is an error.
+    let e = refused(&[
+        "sim",
+        "trace",
+        "--file",
+        "x.yaml",
+        "--source",
+        "pits",
+        "--commands",
+        &cmd_arg,
+        "--out",
+        "/dev/null",
+    ]);
+    assert!(e.contains("cannot be used with"), "{e}");
+    let e = refused(&[
+        "sim",
+        "trace",
+        "--envs",
+        "3",
+        "--file",
+        "/no/such.yaml",
+        "--commands",
+        &cmd_arg,
+        "--out",
+        "/dev/null",
+    ]);
+    assert!(e.contains("/no/such.yaml"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -110,6 +110,31 @@ def test_python_matches_the_rust_cli_bit_for_bit(tmp_path, source, steps):
     )
 
 
+def test_trace_of_a_scenario_file_matches_python(tmp_path):
+    """`sim trace --file` against `BatchEnv(file=...)`: a file without start
+    and goal (sampled from the batch seed) and with a 2 s time limit of its
+    own, overridden by neither; then with an explicit override on both sides."""
+    (tmp_path / "rooms.pgm").write_bytes((ROOT / "tools/sim/scenarios/rooms.pgm").read_bytes())
+    base = (ROOT / "tools/sim/scenarios/rooms.yaml").read_text()
+    f = tmp_path / "rooms-short.yaml"
+    f.write_text(base + "time_limit: 2\nrobot: {noise_rel: 0.1}\n")
+    envs, seed, steps = 3, 5, 300
+    cmds = commands(steps, envs, 8)
+    cmd_file = tmp_path / "cmds.f32"
+    cmd_file.write_bytes(cmds.astype("<f4").tobytes())
+    for extra, kw in [([], {}), (["--success-radius", "0.8"], {"success_radius": 0.8})]:
+        out = tmp_path / "trace.bin"
+        subprocess.run(
+            [str(dreamflow_bin()), "sim", "trace", "--envs", str(envs), "--seed", str(seed)]
+            + ["--file", str(f), "--commands", str(cmd_file), "--out", str(out), *extra],
+            check=True,
+            capture_output=True,
+        )
+        py, resets = run_python(envs, seed, cmds, count_resets=True, file=str(f), **kw)
+        assert resets == envs, "the file's 2 s limit resets every environment"
+        assert py == out.read_bytes()
+
+
 def test_auto_reset_and_records():
     env = ds.BatchEnv(2, 0, source="hallway")
     start = env.observations()["state"][:, :3].copy()
