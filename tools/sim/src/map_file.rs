@@ -8,7 +8,9 @@
 //! origin: [0.0, 0.0, 0.0]    # world x, y (m) of the lower-left pixel's corner; yaw must be 0
 //! height_scale: 1.0          # m between pixel value 0 and full scale (255, 65535 or the PGM maxval)
 //! height_offset: 0.0         # height (m) of pixel value 0
-//! negate: 0                  # 1: read value v as full-scale - v (a ROS occupancy image)
+//! negate: 0                  # 1: read value v as full-scale - v
+//! # or a ROS map_server occupancy image: mode trinary, scale or raw (see MapMode),
+//! # occupied_thresh / free_thresh; occupied cells at height_offset + height_scale
 //! name: maze-easy            # optional; default: the file's stem
 //! start: [1.0, 1.0, 1.5708]  # optional x, y (m), yaw (rad); both start and goal or neither
 //! goal: [1.0, 5.5]           # optional x, y (m)
@@ -68,6 +70,105 @@ pub enum MapFileError {
     Setting(ConfigError),
 }
 
+/// How the image's values become heights.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum MapMode {
+    /// No `mode` key: the values are heights,
+    /// `height_offset + height_scale * v / full_scale` (`negate`: read
+    /// `full_scale - v`).
+    #[default]
+    Height,
+    /// map_server's `trinary`: with the occupancy `p = (full - v) / full`
+    /// (`negate`: `v / full`), a cell is occupied when `p > occupied`,
+    /// free when `p < free`, unknown otherwise.
+    Trinary {
+        /// `occupied_thresh`.
+        occupied: f32,
+        /// `free_thresh`.
+        free: f32,
+    },
+    /// map_server's `scale`: as trinary, but a cell between the thresholds
+    /// gets the height in proportion, `(p - free) / (occupied - free)` of
+    /// the way from free to occupied; a pixel that is not fully opaque is
+    /// unknown.
+    Scale {
+        /// `occupied_thresh`.
+        occupied: f32,
+        /// `free_thresh`.
+        free: f32,
+    },
+    /// map_server's `raw`: an 8-bit value `v` of 0 to 100 is the
+    /// occupancy in percent (the height `v / 100` of the way from free to
+    /// occupied); above 100 it is unknown. Needs an 8-bit image and
+    /// `negate: 0`.
+    Raw,
+}
+
+/// What a pixel is in an occupancy mode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Occupancy {
+    /// Free: at `height_offset`.
+    Free,
+    /// Occupied: at `height_offset + height_scale`.
+    Occupied,
+    /// Unknown: not traversable, at `height_offset + height_scale` like an
+    /// occupied cell.
+    Unknown,
+    /// Between (scale and raw modes): this fraction of the way from free
+    /// to occupied.
+    Partial(f64),
+}
+
+impl MapMode {
+    /// The occupancy of value `v` of an image with full scale `full`
+    /// (`opaque`: its alpha, if any, is full), map_server's way; None for
+    /// heights. `p = (full - v) / full`, or `v / full` with `negate`.
+    pub fn occupancy(&self, v: u16, full: u16, negate: bool, opaque: bool) -> Option<Occupancy> {
+        let (v, full) = (v as f64, full as f64);
+        let p = if negate { v / full } else { (full - v) / full };
+        Some(match *self {
+            Self::Height => return None,
+            Self::Trinary { occupied, free } => {
+                if p > occupied as f64 {
+                    Occupancy::Occupied
+                } else if p < free as f64 {
+                    Occupancy::Free
+                } else {
+                    Occupancy::Unknown
+                }
+            }
+            Self::Scale { occupied, free } => {
+                let (occupied, free) = (occupied as f64, free as f64);
+                if !opaque {
+                    Occupancy::Unknown
+                } else if p > occupied {
+                    Occupancy::Occupied
+                } else if p < free {
+                    Occupancy::Free
+                } else {
+                    Occupancy::Partial((p - free) / (occupied - free))
+                }
+            }
+            Self::Raw => match v {
+                0.0 => Occupancy::Free,
+                100.0 => Occupancy::Occupied,
+                v if v < 100.0 => Occupancy::Partial(v / 100.0),
+                _ => Occupancy::Unknown,
+            },
+        })
+    }
+
+    /// The `mode` key's value (None for heights).
+    pub fn name(&self) -> Option<&'static str> {
+        match self {
+            Self::Height => None,
+            Self::Trinary { .. } => Some("trinary"),
+            Self::Scale { .. } => Some("scale"),
+            Self::Raw => Some("raw"),
+        }
+    }
+}
+
 /// Why an image was refused.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum ImageError {
@@ -89,6 +190,8 @@ pub enum ImageError {
         /// Height (pixels).
         height: u32,
     },
+    /// `mode: raw` with an image that is not 8-bit (its full scale).
+    RawNeeds8Bit(u16),
 }
 
 impl fmt::Display for MapFileError {
@@ -115,6 +218,10 @@ impl fmt::Display for ImageError {
             Self::TooLarge { width, height } => write!(
                 f,
                 "{width} x {height} pixels exceeds {MAX_SIDE} per side or {MAX_PIXELS} in all"
+            ),
+            Self::RawNeeds8Bit(full) => write!(
+                f,
+                "mode raw reads 8-bit values (0 to 100, above 100 unknown); this image's full scale is {full}"
             ),
         }
     }
@@ -146,12 +253,16 @@ pub struct MapMeta {
     pub resolution: f32,
     /// World position of the lower-left pixel's corner (m).
     pub origin: [f32; 2],
-    /// Metres between value 0 and full scale.
+    /// Metres between value 0 and full scale (heights), or from a free to
+    /// an occupied cell (occupancy modes).
     pub height_scale: f32,
     /// Height of value 0 (m).
     pub height_offset: f32,
-    /// Read values as full scale minus value.
+    /// Read values as full scale minus value (heights); map_server's
+    /// `negate` (occupancy modes: white is occupied).
     pub negate: bool,
+    /// How the values become heights: the `mode` key and the thresholds.
+    pub mode: MapMode,
     /// Scenario name, if given.
     pub name: Option<String>,
     /// Start pose `(x, y, yaw)`, if given.
@@ -169,7 +280,8 @@ struct RawMeta {
     image: String,
     resolution: f64,
     origin: Vec<f64>,
-    height_scale: f64,
+    #[serde(default)]
+    height_scale: Option<f64>,
     #[serde(default)]
     height_offset: f64,
     #[serde(default)]
@@ -186,17 +298,65 @@ struct RawMeta {
     success_radius: Option<f64>,
     #[serde(default)]
     robot: Option<RawRobot>,
-    // Keys of ROS occupancy maps, accepted and ignored: heights come from
-    // height_scale and height_offset.
+    // map_server's keys: without `mode`, the thresholds are accepted and
+    // ignored (the image is heights).
     #[serde(default)]
-    #[allow(dead_code)]
     occupied_thresh: Option<f64>,
     #[serde(default)]
-    #[allow(dead_code)]
     free_thresh: Option<f64>,
     #[serde(default)]
-    #[allow(dead_code)]
     mode: Option<String>,
+}
+
+/// The `mode` key and its thresholds.
+fn map_mode(raw: &RawMeta) -> Result<MapMode, MapFileError> {
+    let Some(name) = raw.mode.as_deref() else {
+        return Ok(MapMode::Height);
+    };
+    let threshold = |key: &'static str, v: Option<f64>| -> Result<f32, MapFileError> {
+        let v = v.ok_or_else(|| MapFileError::Field {
+            key,
+            reason: format!("required with mode {name}"),
+        })?;
+        let f = finite(key, v)?;
+        if !(0.0..=1.0).contains(&f) {
+            return Err(MapFileError::Field {
+                key,
+                reason: format!("{f} is outside [0, 1]"),
+            });
+        }
+        Ok(f)
+    };
+    let thresholds = || -> Result<(f32, f32), MapFileError> {
+        let occupied = threshold("occupied_thresh", raw.occupied_thresh)?;
+        let free = threshold("free_thresh", raw.free_thresh)?;
+        if free >= occupied {
+            return Err(MapFileError::Field {
+                key: "free_thresh",
+                reason: format!("{free} is not below occupied_thresh {occupied}"),
+            });
+        }
+        Ok((occupied, free))
+    };
+    match name {
+        "trinary" => thresholds().map(|(occupied, free)| MapMode::Trinary { occupied, free }),
+        "scale" => thresholds().map(|(occupied, free)| MapMode::Scale { occupied, free }),
+        "raw" => {
+            if raw.negate != 0 {
+                // map_server implementations disagree on it (ROS 1 applies
+                // it to raw values, Nav2 ignores it).
+                return Err(MapFileError::Field {
+                    key: "negate",
+                    reason: "mode raw takes the values as they are: negate must be 0".into(),
+                });
+            }
+            Ok(MapMode::Raw)
+        }
+        other => Err(MapFileError::Field {
+            key: "mode",
+            reason: format!("`{other}` is not trinary, scale or raw"),
+        }),
+    }
 }
 
 /// The `robot:` mapping: robot constants (`TrackingModel` fields).
@@ -362,14 +522,27 @@ impl MapMeta {
             });
         }
         let settings = episode_settings(&raw)?;
+        let mode = map_mode(&raw)?;
+        // Heights need their scale; the occupancy modes default to 1 m
+        // walls, so map_server's own YAML files load with `mode` alone.
+        let height_scale = match (raw.height_scale, mode) {
+            (Some(v), _) => v,
+            (None, MapMode::Height) => {
+                return Err(MapFileError::Yaml(
+                    "missing field `height_scale` (required without `mode`)".into(),
+                ))
+            }
+            (None, _) => 1.0,
+        };
         Ok(Self {
             settings,
             image: raw.image,
             resolution,
             origin: [origin[0], origin[1]],
-            height_scale: bounded("height_scale", raw.height_scale)?,
+            height_scale: bounded("height_scale", height_scale)?,
             height_offset: bounded("height_offset", raw.height_offset)?,
             negate: raw.negate == 1,
+            mode,
             name: raw.name,
             start,
             goal,
@@ -388,6 +561,16 @@ impl MapMeta {
             self.height_offset,
             self.negate as u8
         );
+        match self.mode {
+            MapMode::Height => {}
+            MapMode::Trinary { occupied, free } | MapMode::Scale { occupied, free } => {
+                s += &format!(
+                    "mode: {}\noccupied_thresh: {occupied}\nfree_thresh: {free}\n",
+                    self.mode.name().unwrap_or_default()
+                );
+            }
+            MapMode::Raw => s += "mode: raw\n",
+        }
         if let Some(n) = &self.name {
             // A YAML string scalar, quoted as needed.
             let quoted = serde_yaml_ng::to_string(n).unwrap_or_else(|_| format!("{n:?}"));
@@ -453,6 +636,9 @@ pub struct GrayImage {
     pub full_scale: u16,
     /// `height` rows of `width` values.
     pub pixels: Vec<u16>,
+    /// The alpha channel, when the image has one (same layout and full
+    /// scale as `pixels`).
+    pub alpha: Option<Vec<u16>>,
 }
 
 fn check_size(width: u32, height: u32) -> Result<(), ImageError> {
@@ -513,6 +699,8 @@ fn decode_png(bytes: &[u8]) -> Result<GrayImage, ImageError> {
     let line = frame.line_size;
     let bytes_per = if wide { 2 } else { 1 };
     let mut pixels = Vec::with_capacity(width as usize * height as usize);
+    let has_alpha = matches!(color, ColorType::GrayscaleAlpha | ColorType::Rgba);
+    let mut alpha = Vec::with_capacity(if has_alpha { pixels.capacity() } else { 0 });
     for row in buf.chunks_exact(line).take(height as usize) {
         for px in row.chunks_exact(channels * bytes_per).take(width as usize) {
             let value = |k: usize| -> u32 {
@@ -525,6 +713,9 @@ fn decode_png(bytes: &[u8]) -> Result<GrayImage, ImageError> {
             let colour = if channels >= 3 { 3 } else { 1 };
             let sum: u32 = (0..colour).map(value).sum();
             pixels.push(((sum + colour as u32 / 2) / colour as u32) as u16);
+            if has_alpha {
+                alpha.push(value(channels - 1) as u16);
+            }
         }
     }
     Ok(GrayImage {
@@ -532,6 +723,7 @@ fn decode_png(bytes: &[u8]) -> Result<GrayImage, ImageError> {
         height,
         full_scale: if wide { u16::MAX } else { 255 },
         pixels,
+        alpha: has_alpha.then_some(alpha),
     })
 }
 
@@ -601,34 +793,62 @@ fn decode_pgm(bytes: &[u8]) -> Result<GrayImage, ImageError> {
         height,
         full_scale: maxval as u16,
         pixels,
+        alpha: None,
     })
 }
 
 /// The world of a checked YAML and its image: pixel `(row, col)` of the
-/// image (row 0 at the top) is world cell `(height - 1 - row, col)`, with
-/// height `offset + scale * v / full_scale` (computed in f64).
-pub fn world_from(meta: &MapMeta, image: &GrayImage) -> World {
+/// image (row 0 at the top) is world cell `(height - 1 - row, col)`. Its
+/// height, computed in f64, depends on the mode ([`MapMode`]):
+/// - heights: `offset + scale * v / full_scale`;
+/// - occupancy modes: a free cell is at `offset`, an occupied one at
+///   `offset + scale`, a scale or raw cell in between at `offset + scale *
+///   fraction`; an unknown cell is not traversable: it is at
+///   `offset + scale`, like an occupied one.
+///
+/// Refused: `mode: raw` with an image that is not 8-bit.
+pub fn world_from(meta: &MapMeta, image: &GrayImage) -> Result<World, ImageError> {
     let (w, h) = (image.width as usize, image.height as usize);
     let full = image.full_scale as f64;
+    if meta.mode == MapMode::Raw && image.full_scale != 255 {
+        return Err(ImageError::RawNeeds8Bit(image.full_scale));
+    }
+    let (offset, scale) = (meta.height_offset as f64, meta.height_scale as f64);
     let mut heights = vec![0f32; w * h];
     for r in 0..h {
-        let src = &image.pixels[(h - 1 - r) * w..(h - r) * w];
-        for (dst, &v) in heights[r * w..(r + 1) * w].iter_mut().zip(src) {
-            let v = if meta.negate {
-                full - v as f64
+        let row = (h - 1 - r) * w..(h - r) * w;
+        let src = &image.pixels[row.clone()];
+        let alpha = image.alpha.as_ref().map(|a| &a[row]);
+        for (c, (dst, &v)) in heights[r * w..(r + 1) * w].iter_mut().zip(src).enumerate() {
+            *dst = if meta.mode == MapMode::Height {
+                let v = if meta.negate {
+                    full - v as f64
+                } else {
+                    v as f64
+                };
+                (offset + scale * v / full) as f32
             } else {
-                v as f64
+                let opaque = alpha.is_none_or(|a| a[c] == image.full_scale);
+                let f = match meta
+                    .mode
+                    .occupancy(v, image.full_scale, meta.negate, opaque)
+                {
+                    Some(Occupancy::Free) => 0.0,
+                    Some(Occupancy::Partial(f)) => f,
+                    // Occupied, or unknown: not traversable either way.
+                    _ => 1.0,
+                };
+                (offset + scale * f) as f32
             };
-            *dst = (meta.height_offset as f64 + meta.height_scale as f64 * v / full) as f32;
         }
     }
-    World {
+    Ok(World {
         resolution: meta.resolution,
         cols: w,
         rows: h,
         origin: meta.origin,
         heights,
-    }
+    })
 }
 
 /// Heights are relative to the ground plane at 0 m: a world where fewer
@@ -666,7 +886,7 @@ pub fn load(path: &Path) -> Result<(MapMeta, World), MapFileError> {
     let meta = MapMeta::from_yaml(&text)?;
     let image_path = path.parent().unwrap_or(Path::new(".")).join(&meta.image);
     let image = decode_image(&read(&image_path)?)?;
-    let world = world_from(&meta, &image);
+    let world = world_from(&meta, &image)?;
     Ok((meta, world))
 }
 
@@ -696,6 +916,7 @@ pub fn save(path: &Path, world: &World, mut meta: MapMeta) -> Result<(), MapFile
     meta.height_offset = lo;
     meta.height_scale = scale;
     meta.negate = false;
+    meta.mode = MapMode::Height;
     let (w, h) = (world.cols, world.rows);
     let mut data = Vec::with_capacity(w * h * 2);
     for row in (0..h).rev() {
@@ -792,7 +1013,7 @@ mod tests {
         let img = decode_image(&pgm).unwrap();
         assert_eq!((img.width, img.height, img.full_scale), (3, 2, 255));
         let meta = MapMeta::from_yaml(YAML).unwrap();
-        let w = world_from(&meta, &img);
+        let w = world_from(&meta, &img).unwrap();
         // The image's top row is the world's last row (max y).
         assert_eq!(
             w.heights[3..6],
@@ -825,6 +1046,132 @@ mod tests {
             })
         );
         assert_eq!(decode_image(b"GIF89a"), Err(ImageError::UnknownFormat));
+    }
+
+    /// A one-row 8-bit gray PGM of `values`.
+    fn pgm(values: &[u8]) -> GrayImage {
+        let mut bytes = format!("P5 {} 1 255\n", values.len()).into_bytes();
+        bytes.extend_from_slice(values);
+        decode_image(&bytes).unwrap()
+    }
+
+    const ROS: &str = "image: m.pgm\nresolution: 0.1\norigin: [0, 0, 0]\noccupied_thresh: 0.65\nfree_thresh: 0.196\n";
+
+    #[test]
+    fn occupancy_modes_follow_map_server() {
+        // p = (255 - v) / 255: 0 -> 1 (occupied), 80 -> 0.686 (occupied),
+        // 100 -> 0.608 (between), 205 -> 0.19608 (between: map_server's
+        // unknown grey), 210 -> 0.176 (free), 254 -> 0.004 (free).
+        let img = pgm(&[0, 80, 100, 205, 210, 254]);
+        let tri = MapMeta::from_yaml(&format!("{ROS}mode: trinary\n")).unwrap();
+        assert_eq!(
+            tri.mode,
+            MapMode::Trinary {
+                occupied: 0.65,
+                free: 0.196
+            }
+        );
+        assert_eq!(tri.height_scale, 1.0, "1 m walls by default");
+        let kinds: Vec<_> = img
+            .pixels
+            .iter()
+            .map(|&v| tri.mode.occupancy(v, 255, false, true).unwrap())
+            .collect();
+        use Occupancy::*;
+        assert_eq!(kinds, [Occupied, Occupied, Unknown, Unknown, Free, Free]);
+        // Unknown is not traversable: a wall, like occupied (not the 0.2 m
+        // step that reading the grey as a height gives).
+        assert_eq!(
+            world_from(&tri, &img).unwrap().heights,
+            [1.0, 1.0, 1.0, 1.0, 0.0, 0.0]
+        );
+        let heights = MapMeta::from_yaml(&format!("{ROS}height_scale: 1\nnegate: 1\n")).unwrap();
+        assert_eq!(
+            heights.mode,
+            MapMode::Height,
+            "no mode: heights, thresholds ignored"
+        );
+        let legacy = world_from(&heights, &img).unwrap().heights;
+        assert!((legacy[3] - 50.0 / 255.0).abs() < 1e-6);
+        // negate: p = v / 255, so white is occupied (and 80, p = 0.31, is
+        // unknown); height_scale and height_offset place the two levels
+        // (here pits 0.5 m deep).
+        let neg = MapMeta::from_yaml(&format!(
+            "{ROS}mode: trinary\nnegate: 1\nheight_scale: -0.5\nheight_offset: 0.0\n"
+        ))
+        .unwrap();
+        assert_eq!(
+            world_from(&neg, &img).unwrap().heights,
+            [0.0, -0.5, -0.5, -0.5, -0.5, -0.5]
+        );
+        // scale: between the thresholds, the height in proportion.
+        let sc = MapMeta::from_yaml(&format!("{ROS}mode: scale\nheight_scale: 2\n")).unwrap();
+        let h = world_from(&sc, &img).unwrap().heights;
+        let frac =
+            |v: f64| ((255.0 - v) / 255.0 - 0.196f32 as f64) / (0.65f32 as f64 - 0.196f32 as f64);
+        assert_eq!(h[..2], [2.0, 2.0]);
+        assert_eq!(h[2], (2.0 * frac(100.0)) as f32);
+        assert_eq!(h[3], (2.0 * frac(205.0)) as f32);
+        assert_eq!(h[4..], [0.0, 0.0]);
+        // ... and a pixel that is not fully opaque is unknown.
+        assert_eq!(sc.mode.occupancy(254, 255, false, false), Some(Unknown));
+        // Through an RGBA PNG: the alpha channel is decoded.
+        let mut bytes = Vec::new();
+        let mut enc = png::Encoder::new(&mut bytes, 2, 1);
+        enc.set_color(png::ColorType::Rgba);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut wr = enc.write_header().unwrap();
+        wr.write_image_data(&[254, 254, 254, 255, 254, 254, 254, 0])
+            .unwrap();
+        wr.finish().unwrap();
+        let rgba = decode_image(&bytes).unwrap();
+        assert_eq!(rgba.alpha.as_deref(), Some(&[255u16, 0][..]));
+        assert_eq!(world_from(&sc, &rgba).unwrap().heights, [0.0, 2.0]);
+        assert_eq!(world_from(&tri, &rgba).unwrap().heights, [0.0, 0.0]);
+        // raw: 0 to 100 is the occupancy in percent, above is unknown.
+        let raw = MapMeta::from_yaml(&format!("{ROS}mode: raw\n")).unwrap();
+        let h = world_from(&raw, &pgm(&[0, 50, 100, 101, 255]))
+            .unwrap()
+            .heights;
+        assert_eq!(h, [0.0, 0.5, 1.0, 1.0, 1.0]);
+        let wide = decode_image(b"P5 1 1 1000\n\x00\x05").unwrap();
+        assert_eq!(world_from(&raw, &wide), Err(ImageError::RawNeeds8Bit(1000)));
+        // Round trips, and the typed errors.
+        for m in [&tri, &neg, &sc, &raw] {
+            let back = MapMeta::from_yaml(&m.to_yaml()).unwrap();
+            assert_eq!(
+                back,
+                MapMeta {
+                    settings: back.settings,
+                    ..m.clone()
+                }
+            );
+        }
+        let bad = |yaml: String, key: &str| {
+            let e = MapMeta::from_yaml(&yaml).unwrap_err();
+            assert!(e.to_string().contains(key), "{e}");
+        };
+        bad(
+            format!("{ROS}mode: binary\n"),
+            "'mode': `binary` is not trinary",
+        );
+        bad(format!("{ROS}mode: raw\nnegate: 1\n"), "'negate'");
+        bad(
+            format!(
+                "{}mode: trinary\n",
+                ROS.replace("occupied_thresh: 0.65\n", "")
+            ),
+            "'occupied_thresh': required with mode trinary",
+        );
+        bad(
+            format!("{}mode: scale\n", ROS.replace("0.65", "1.5")),
+            "'occupied_thresh': 1.5 is outside [0, 1]",
+        );
+        bad(
+            format!("{}mode: trinary\n", ROS.replace("0.196", "0.7")),
+            "'free_thresh': 0.7 is not below occupied_thresh",
+        );
+        bad(ROS.into(), "missing field `height_scale`");
     }
 
     #[test]

@@ -339,6 +339,46 @@ fn a_ros_occupancy_image_loads_with_sampled_start_and_goal() {
 }
 
 #[test]
+fn a_map_server_yaml_in_trinary_mode_loads_with_walls_and_unknown_as_obstacle() {
+    use dreamflow_sim::scenario::from_file;
+    let dir = std::env::temp_dir().join(format!("dfsim-trinary-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // rooms.pgm with a block of map_server's unknown grey (205) in a room.
+    let mut pgm = std::fs::read(scenarios_dir().join("rooms.pgm")).unwrap();
+    let pixels = pgm.len() - 80 * 60;
+    for row in 10..20 {
+        for col in 50..60 {
+            pgm[pixels + row * 80 + col] = 205;
+        }
+    }
+    std::fs::write(dir.join("rooms.pgm"), &pgm).unwrap();
+    // map_server's own YAML: no height_scale (1 m walls), black occupied.
+    let yaml = "image: rooms.pgm\nresolution: 0.1\norigin: [0.0, 0.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\nmode: trinary\n";
+    let path = dir.join("rooms.yaml");
+    std::fs::write(&path, yaml).unwrap();
+    let heights = from_file(&scenarios_dir().join("rooms.yaml"), 1).unwrap();
+    for seed in 1..6 {
+        let a = from_file(&path, seed).unwrap();
+        let w = &a.world;
+        // Walls are 1 m, the floor exactly 0 (not 1/255 m as when the
+        // image is read as heights), the grey block a 1 m obstacle.
+        assert_eq!(w.height(0.1, 3.0), 1.0);
+        assert_eq!(w.height(1.5, 1.5), 0.0);
+        assert_eq!(w.height(5.45, 4.55), 1.0, "image row 14, column 54");
+        for (k, (x, y)) in w.heights.iter().zip(&heights.world.heights).enumerate() {
+            let (r, c) = (k / 80, k % 80);
+            let grey = (60 - 20..60 - 10).contains(&r) && (50..60).contains(&c);
+            assert_eq!(*x > 0.15, grey || *y > 0.15, "cell ({r}, {c})");
+        }
+        // The sampled start and goal are never in the unknown block.
+        for p in [[a.start.x, a.start.y], a.goal] {
+            assert_eq!(w.height(p[0], p[1]), 0.0, "{p:?}");
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn bad_scenario_files_are_typed_errors() {
     use dreamflow_sim::map_file::MapFileError;
     use dreamflow_sim::scenario::from_file;

@@ -2,7 +2,8 @@
 //! first NUL: the YAML half before, the image half after (the whole input
 //! is also tried as each). Every call must return a value or a typed error,
 //! never panic; a decoded image must make a world of its size with finite
-//! heights, under the fuzzed YAML's height mapping when that parses.
+//! heights, under the fuzzed YAML's height mapping (any mode) when that
+//! parses.
 #![no_main]
 
 use dreamflow_sim::map_file::{check_ground, decode_image, world_from, MapMeta};
@@ -24,9 +25,11 @@ fuzz_target!(|data: &[u8]| {
             )
             .expect("valid YAML")
         });
-        let world = world_from(&meta, &img);
-        assert_eq!(world.heights.len(), img.pixels.len());
-        assert!(world.heights.iter().all(|h| h.is_finite()));
-        let _ = check_ground(&world, 0.15);
+        // A typed error (raw mode on a wide image) or a world.
+        if let Ok(world) = world_from(&meta, &img) {
+            assert_eq!(world.heights.len(), img.pixels.len());
+            assert!(world.heights.iter().all(|h| h.is_finite()));
+            let _ = check_ground(&world, 0.15);
+        }
     }
 });

@@ -182,6 +182,19 @@ def test_bad_inputs_raise():
 def test_scenario_files_load(tmp_path):
     env = ds.BatchEnv(1, 3, file=str(ROOT / "tools/sim/scenarios/rooms.yaml"))
     assert env.scenario(0)["name"] == "rooms"
+    # The same image through a map_server YAML in trinary mode: 1 m walls,
+    # the floor exactly at 0.
+    (tmp_path / "rooms.pgm").write_bytes((ROOT / "tools/sim/scenarios/rooms.pgm").read_bytes())
+    f = tmp_path / "map.yaml"
+    f.write_text(
+        "image: rooms.pgm\nresolution: 0.1\norigin: [0, 0, 0]\nnegate: 0\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.196\nmode: trinary\n"
+    )
+    h = ds.BatchEnv(1, 3, file=str(f)).scenario(0)["heights"]
+    assert set(np.unique(h)) == {0.0, 1.0}
+    f.write_text(f.read_text().replace("trinary", "ternary"))
+    with pytest.raises(ValueError, match="'mode'"):
+        ds.BatchEnv(1, 3, file=str(f))
 
 
 def test_follower_commands_reach_the_goals():
