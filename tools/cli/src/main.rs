@@ -5,8 +5,12 @@
 //! - `dreamflow inspect F.dfw` checks a weight file and prints its summary;
 //! - `dreamflow run F.dfw [--ticks N] [--kernels PATH]` loads a file and
 //!   runs the tick on seeded synthetic inputs, printing actions and timing;
-//! - `dreamflow demo` does `run` on the paper-size test fixture in f32, f16
-//!   and int8, built in memory (the default job until trained weights ship);
+//! - `dreamflow demo [--episodes N] [--out DIR]`: the shipped DreamFlow
+//!   policy drives the simulated Go2 through Maze Easy, Maze Hard and
+//!   Hallway (figures, tick latency, top views); without shipped weights
+//!   it says so and runs `demo-fixture`;
+//! - `dreamflow demo-fixture` does `run` on the paper-size test fixture in
+//!   f32, f16 and int8, built in memory;
 //! - `dreamflow stages F.dfw IN.safetensors --out OUT.safetensors` runs every
 //!   stage on golden inputs (model_export's golden format) and writes the
 //!   runtime's outputs, for parity tests against PyTorch and ONNX Runtime;
@@ -16,7 +20,10 @@
 //! - `dreamflow replay L --weights F.dfw` replays a log bit for bit and
 //!   reports the first divergence;
 //! - `dreamflow sim run|export|trace` drives the simulator's baseline and
-//!   draws it, writes scenario files, and writes batch traces.
+//!   draws it, writes scenario files, and writes batch traces;
+//! - `dreamflow sim eval --weights W.dfw --scenario S --episodes N` judges
+//!   policies through the control step in the simulator (SR, SPL, CR with
+//!   95% confidence intervals), side by side.
 
 use clap::{Parser, Subcommand, ValueEnum};
 use dreamflow_core::{Dtype, KernelPath, NetworkId, Policy, WeightFile};
@@ -26,6 +33,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
+mod demo;
+mod eval;
 mod sim;
 mod sim_robot;
 mod stages;
@@ -83,8 +92,11 @@ enum Command {
         /// The `.dfw` file.
         file: PathBuf,
     },
+    /// The shipped DreamFlow policy drives the simulated Go2 through Maze
+    /// Easy, Maze Hard and Hallway: SR, SPL, CR, tick latency, top views.
+    Demo(demo::DemoArgs),
     /// Run the paper-size test fixture (f32, f16, int8) on synthetic inputs.
-    Demo {
+    DemoFixture {
         /// Ticks per dtype.
         #[arg(long, default_value_t = 2000)]
         ticks: usize,
@@ -201,16 +213,8 @@ fn run(cmd: Command) -> Result<(), String> {
             print_summary(&wf, &policy);
             Ok(())
         }
-        Command::Demo { ticks } => {
-            let model = FloatModel::seeded(paper_spec(1), 1);
-            for dtype in [Dtype::F32, Dtype::F16, Dtype::I8] {
-                let buf = AlignedBuf::new(&model.to_dfw(dtype));
-                let label = format!("paper-size test fixture, {} weights", dtype.name());
-                run_ticks(&label, &buf, ticks, None, 7)?;
-                println!();
-            }
-            Ok(())
-        }
+        Command::Demo(a) => demo::run(&a),
+        Command::DemoFixture { ticks } => demo_fixture(ticks),
         Command::Loop {
             weights,
             config,
@@ -258,6 +262,33 @@ fn run(cmd: Command) -> Result<(), String> {
     }
 }
 
+/// `dreamflow demo-fixture`: the paper-size test fixture in f32, f16 and
+/// int8 on seeded synthetic inputs.
+pub fn demo_fixture(ticks: usize) -> Result<(), String> {
+    let model = FloatModel::seeded(paper_spec(1), 1);
+    for dtype in [Dtype::F32, Dtype::F16, Dtype::I8] {
+        let buf = AlignedBuf::new(&model.to_dfw(dtype));
+        let label = format!("paper-size test fixture, {} weights", dtype.name());
+        run_ticks(&label, &buf, ticks, None, 7)?;
+        println!();
+    }
+    Ok(())
+}
+
+/// What the header and the model id say of where the weights come from:
+/// trained, a seeded test fixture (`fixture-` id), or neither (a file whose
+/// trained flag is clear, such as part 1's representation file with an
+/// untrained actor).
+pub fn provenance(wf: &WeightFile) -> &'static str {
+    if wf.is_trained() {
+        "trained"
+    } else if wf.config.model_id_str().starts_with("fixture-") {
+        "TEST FIXTURE, not trained"
+    } else {
+        "trained flag clear: not a trained policy"
+    }
+}
+
 /// Loads `buf` and runs `ticks` ticks on seeded synthetic inputs.
 fn run_ticks(
     label: &str,
@@ -284,11 +315,7 @@ fn run_ticks(
     println!(
         "{label}: model `{}` ({}), kernels {}",
         cfg.model_id_str(),
-        if wf.is_trained() {
-            "trained"
-        } else {
-            "TEST FIXTURE, not trained"
-        },
+        provenance(&wf),
         p.kernel_path().name()
     );
     let mut gen = InputGen::new(seed);
@@ -328,15 +355,7 @@ fn print_summary(wf: &WeightFile<'_>, p: &Policy<'_>) {
         wf.len(),
         wf.crc32
     );
-    println!(
-        "model         {}  ({})",
-        c.model_id_str(),
-        if wf.is_trained() {
-            "trained"
-        } else {
-            "TEST FIXTURE, not trained"
-        }
-    );
+    println!("model         {}  ({})", c.model_id_str(), provenance(wf));
     println!(
         "latent        {}   context {}   K {}   tau {:?} (dim {})",
         c.latent_dim, c.context_dim, c.cfm_steps, c.tau_encoding, c.tau_dim

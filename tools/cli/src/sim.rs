@@ -92,6 +92,9 @@ impl EpisodeArgs {
 /// The simulator's subcommands.
 #[derive(Subcommand)]
 pub enum SimCommand {
+    /// Evaluate policies (`.dfw`) through the control step in the simulator:
+    /// SR, SPL, CR with 95% confidence intervals, side by side.
+    Eval(crate::eval::EvalArgs),
     /// Drive a scenario with the privileged planner-following baseline;
     /// print the episode record, optionally draw it.
     Run {
@@ -232,6 +235,7 @@ pub fn draw(
 /// Runs a `sim` subcommand.
 pub fn run(cmd: SimCommand) -> Result<(), String> {
     match cmd {
+        SimCommand::Eval(a) => crate::eval::run(&a).map(|_| ()),
         SimCommand::Run {
             scenario,
             file,

@@ -11,6 +11,7 @@ use safetensors::tensor::{Dtype as StDtype, TensorView};
 use safetensors::SafeTensors;
 use std::collections::HashMap;
 use std::path::Path;
+use std::time::Instant;
 
 struct Matrix {
     rows: usize,
@@ -84,6 +85,7 @@ pub fn run(file: &Path, inputs: &Path, out: &Path, kernels: Option<String>) -> R
             .extend_from_slice(v);
     };
     let map_err = |e: dreamflow_core::StageError| e.to_string();
+    let mut predict_us = Vec::with_capacity(n);
     for i in 0..n {
         let mut o = vec![0f32; cells];
         p.condition_map(map_raw.row(i), &mut o).map_err(map_err)?;
@@ -109,7 +111,9 @@ pub fn run(file: &Path, inputs: &Path, out: &Path, kernels: Option<String>) -> R
         // Chained: every stage from the runtime's own previous outputs (the
         // z_e and c above), as in a tick (errors of the encoders propagate).
         let mut zh = vec![0f32; ld];
+        let t0 = Instant::now();
         p.predict(&cc, &ze, &mut zh).map_err(map_err)?;
+        predict_us.push(t0.elapsed().as_secs_f64() * 1e6);
         p.act(&cc, &ze, &zh, &mut a).map_err(map_err)?;
         push("z_hat_chained", ld, &zh);
         push("action_chained", 3, &a);
@@ -137,6 +141,14 @@ pub fn run(file: &Path, inputs: &Path, out: &Path, kernels: Option<String>) -> R
         "{n} cases through every stage on {} kernels -> {}",
         p.kernel_path().name(),
         out.display()
+    );
+    predict_us.sort_by(f64::total_cmp);
+    println!(
+        "predict stage (CFM, K = {}): median {:.2} us, mean {:.2} us over {n} cases (one thread, {} kernels)",
+        cfg.cfm_steps,
+        predict_us[n / 2],
+        predict_us.iter().sum::<f64>() / n as f64,
+        p.kernel_path().name()
     );
     Ok(())
 }

@@ -63,11 +63,7 @@ pub fn run_loop(
     println!(
         "model `{}` ({}), kernels {}",
         policy.config().model_id_str(),
-        if file.is_trained() {
-            "trained"
-        } else {
-            "TEST FIXTURE, not trained"
-        },
+        crate::provenance(&file),
         policy.kernel_path().name()
     );
     let header = LogHeader {
