@@ -61,7 +61,18 @@ def main(argv: list[str] | None = None) -> int:
     p1.add_argument("--no-publish", action="store_true", help="do not publish (default with --smoke)")
     p1.add_argument("--docs-img", type=Path, help="where the figure goes (default: docs/img when publishing)")
     p1.add_argument("--binary", type=Path, help="the `dreamflow` CLI (default: $DREAMFLOW_BIN or a release build)")
+    p2 = sub.add_parser("part2", help="Baseline and DreamFlow policies by PPO; Table II through the Rust runtime")
+    p2.add_argument("--smoke", action="store_true", help="tiny sizes, end to end (CI); needs `part1 --smoke` first")
+    p2.add_argument("--settings", type=Path, help="TOML table [ppo] overriding the defaults")
+    p2.add_argument("--part1", type=Path, help="published part-1 folder (default: weights/dreamflow-go2-repr-v1)")
+    p2.add_argument("--out", type=Path, help="artifact cache (default: artifacts/part2 or artifacts/smoke)")
+    p2.add_argument("--publish", type=Path, help="folder of the policy folders (default: weights/)")
+    p2.add_argument("--no-publish", action="store_true")
+    p2.add_argument("--docs-img", type=Path, help="where the pictures go (default: docs/img when publishing)")
+    p2.add_argument("--binary", type=Path, help="the `dreamflow` CLI (default: $DREAMFLOW_BIN or a release build)")
     args = ap.parse_args(argv)
+    if args.cmd == "part2":
+        return _part2(args)
 
     from . import part1, settings
 
@@ -72,9 +83,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = args.out or ROOT / "artifacts" / ("smoke" if args.smoke else "part1")
     publish = None
-    if not (args.no_publish or (args.smoke and args.publish is None)):
-        publish = args.publish or ROOT / "weights" / "dreamflow-go2-repr-v1"
-    docs_img = args.docs_img or (ROOT / "docs" / "img" if publish is not None else None)
+    if not args.no_publish:
+        # a smoke run publishes into its own cache (part 2's smoke reads it), never into weights/
+        default = out / "published" if args.smoke else ROOT / "weights" / "dreamflow-go2-repr-v1"
+        publish = args.publish or default
+    docs_img = args.docs_img or (ROOT / "docs" / "img" if publish is not None and not args.smoke else None)
     res = part1.run(s, out, publish, docs_img, args.binary)
     print(_summary(res))
     if args.smoke:
@@ -84,6 +97,48 @@ def main(argv: list[str] | None = None) -> int:
         if bad:
             return 1
         print("smoke checks passed: collection, training, Table I, export and runtime parity ran end to end")
+    return 0
+
+
+def _part2(args) -> int:
+    import tomllib
+
+    from . import part2
+    from .part1 import find_binary
+    from .settings import Ppo, smoke_ppo
+
+    p = smoke_ppo() if args.smoke else Ppo()
+    if args.settings:
+        with open(args.settings, "rb") as f:
+            table = tomllib.load(f).get("ppo", {})
+        for k, v in table.items():
+            if not hasattr(p, k):
+                print(f"error: {args.settings}: unknown key `ppo.{k}`", file=sys.stderr)
+                return 2
+            setattr(p, k, tuple(v) if isinstance(getattr(p, k), tuple) else type(getattr(p, k))(v))
+    out = args.out or ROOT / "artifacts" / ("smoke" if args.smoke else "part2")
+    part1 = args.part1 or (
+        ROOT / "artifacts" / "smoke" / "published" if args.smoke else ROOT / "weights" / "dreamflow-go2-repr-v1"
+    )
+    if not (part1 / "checkpoints" / "deployment.pt").exists():
+        print(f"error: {part1}: no part-1 checkpoints (run `dreamflow-train part1` first)", file=sys.stderr)
+        return 2
+    publish = None if args.no_publish else (args.publish or (out / "published" if args.smoke else ROOT / "weights"))
+    docs_img = args.docs_img or (ROOT / "docs" / "img" if publish is not None and not args.smoke else None)
+    res = part2.run(p, part1, out, find_binary(args.binary), args.smoke, publish, docs_img)
+    from .publish2 import table2
+
+    print("Table II (dreamflow sim eval: the Rust runtime in the Rust simulator)")
+    print(table2(res))
+    for k, v in res["timings"].items():
+        print(f"  {k}: {v['seconds']:.0f} s{' (cached)' if v['cached'] else ''}")
+    print(f"total this run: {res['total_seconds_this_run']:.0f} s")
+    if args.smoke:
+        n = sum(len(v["results"]) for v in res["eval"].values())
+        if n != 2 * 2 * len(part2.SCENARIOS):
+            print(f"smoke check failed: {n} evaluation results", file=sys.stderr)
+            return 1
+        print("smoke checks passed: PPO, export and evaluation through the runtime ran end to end")
     return 0
 
 

@@ -34,6 +34,19 @@ SPLITS = ("train", "id", "ood")
 PREDICTOR_ORDER = ("mlp", "fm", "ddpm", "cfm")
 
 
+def find_binary(explicit: Path | None = None) -> Path:
+    """The `dreamflow` CLI: `explicit`, else `$DREAMFLOW_BIN`, else a release
+    build of this checkout (built if needed)."""
+    if explicit:
+        return explicit
+    env = os.environ.get("DREAMFLOW_BIN")
+    if env:
+        return Path(env)
+    tqdm.write("building the runtime CLI (cargo build --release -p dreamflow-cli)")
+    subprocess.run(["cargo", "build", "-q", "--release", "--locked", "-p", "dreamflow-cli"], cwd=ROOT, check=True)
+    return ROOT / "target" / "release" / "dreamflow"
+
+
 class Stage:
     """A cached stage: `run(dir)` fills `dir`, then `done.json` marks it."""
 
@@ -262,15 +275,7 @@ class Part1:
         return m.eval()
 
     def find_binary(self) -> Path:
-        if self.binary:
-            return self.binary
-        env = os.environ.get("DREAMFLOW_BIN")
-        if env:
-            return Path(env)
-        b = ROOT / "target" / "release" / "dreamflow"
-        tqdm.write("building the runtime CLI (cargo build --release -p dreamflow-cli)")
-        subprocess.run(["cargo", "build", "-q", "--release", "--locked", "-p", "dreamflow-cli"], cwd=ROOT, check=True)
-        return b
+        return find_binary(self.binary)
 
     @torch.no_grad()
     def export(self, dm: DreamFlowModel, sets: dict, lat: dict) -> dict:

@@ -60,7 +60,9 @@ class Part2:
             cmd = [sys.executable, "-m", "dreamflow_train.ppo", "--method", m, "--part1", str(self.part1)]
             cmd += ["--out", str(d), "--settings", str(d / "settings.json")] + (["--smoke"] if self.smoke else [])
             tqdm.write(f"[train {m}] running -> {d} (log: {d / 'worker.log'})")
-            procs[m] = subprocess.Popen(cmd, cwd=EXPORT_DIR, stdout=open(d / "worker.log", "a"), stderr=subprocess.STDOUT)  # noqa: SIM115
+            procs[m] = subprocess.Popen(
+                cmd, cwd=EXPORT_DIR, stdout=open(d / "worker.log", "a"), stderr=subprocess.STDOUT
+            )  # noqa: SIM115
         bars = {m: tqdm(total=p.iterations, desc=f"PPO {m}", position=i, unit="it") for i, m in enumerate(procs)}
         while procs:
             time.sleep(2)
@@ -95,7 +97,9 @@ class Part2:
 
         files: dict[str, dict[str, Path]] = {}
         for m, ck in ckpts.items():
-            st = Stage(self.out, f"export_{m}", _key(ck.read_bytes().hex()[:4096], str(ck), self.part1_key), self.timings)
+            st = Stage(
+                self.out, f"export_{m}", _key(ck.read_bytes().hex()[:4096], str(ck), self.part1_key), self.timings
+            )
 
             def run(d: Path, m=m, ck=ck):
                 base = torch.load(self.part1 / "checkpoints" / "deployment.pt", weights_only=True)
