@@ -138,14 +138,25 @@ def train(method: str, part1: Path, out: Path, p: Ppo, seed: int, threads: int) 
         (out / "env_state.json").write_text(json.dumps({"density": env.density}))
 
     runner.iteration_callbacks.append(progress)
-    remaining = p.iterations - done_its
-    if remaining > 0:
-        runner.learn(remaining)
-    final, _ = latest_checkpoint(out)
+    # in chunks, so that a time budget can end the run between two chunks
+    stopped_by_budget = False
+    while done_its < p.iterations:
+        if time.time() - t0 > 60.0 * p.time_budget_min:
+            stopped_by_budget = True
+            break
+        n = min(p.save_interval, p.iterations - done_its)
+        runner.learn(n)
+        done_its += n
+    final, last = latest_checkpoint(out)
     assert final is not None
-    (out / "done.json").write_text(
-        json.dumps({"checkpoint": final.name, "seconds": time.time() - t0, "settings": dataclasses.asdict(p)}, indent=2)
-    )
+    info = {
+        "checkpoint": final.name,
+        "iterations": last + 1,
+        "stopped_by_time_budget": stopped_by_budget,
+        "seconds": time.time() - t0,
+        "settings": dataclasses.asdict(p),
+    }
+    (out / "done.json").write_text(json.dumps(info, indent=2))
     return final
 
 

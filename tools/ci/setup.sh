@@ -3,7 +3,7 @@
 # (valgrind, qemu-user, the aarch64 cross linker and libc), Rust targets
 # (aarch64-unknown-linux-gnu, thumbv7em-none-eabihf), rustfmt and clippy,
 # cargo-fuzz for the nightly toolchain, and a Python virtual environment
-# (model_export with torch, maturin). Safe to run on every CI run.
+# (model_export with torch, the training extras (rsl_rl, tqdm, matplotlib), maturin). Safe to run on every CI run.
 set -euo pipefail
 
 need_apt=()
@@ -38,8 +38,8 @@ if [ ! -x "$VENV/bin/python" ]; then
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install -q --upgrade pip
 fi
-echo "setup: pip install -e model_export[torch,onnx,dev] into $VENV"
-"$VENV/bin/pip" install -q -e "model_export[torch,onnx,dev]"
+echo "setup: pip install -e model_export[torch,onnx,dev,train] into $VENV"
+"$VENV/bin/pip" install -q -e "model_export[torch,onnx,dev,train]"
 # maturin builds the simulator's Python bindings (tools/sim/python).
 "$VENV/bin/python" -c 'import maturin' 2>/dev/null || {
   echo "setup: pip install maturin into $VENV"

@@ -7,12 +7,14 @@
 #   4. the core's tests on aarch64 under qemu-user (NEON kernels)
 #   5. the core built for thumbv7em-none-eabihf (no_std, no allocator), and a
 #      no_std static library linking it
-#   6. model_export: ruff, and pytest (format round trips both ways, every
-#      bad-input case, PyTorch -> convert -> Rust parity per dtype, ONNX
-#      Runtime as a second oracle, the quantization report)
-#   7. the simulator's Python bindings: built with maturin, installed into
+#   6. the simulator's Python bindings: built with maturin, installed into
 #      the venv, ruff, pytest (shapes, auto-reset, bad inputs, and the same
 #      bytes as the Rust CLI for the same seed and commands)
+#   7. model_export: ruff, and pytest (format round trips both ways, every
+#      bad-input case, PyTorch -> convert -> Rust parity per dtype, ONNX
+#      Runtime as a second oracle, the quantization report, rsl_rl policy
+#      checkpoints, the training pipeline's pieces); then the training
+#      pipeline's smoke runs (dreamflow-train part1/part2 --smoke)
 #   8. fuzz smoke runs (nightly + cargo-fuzz): the weight-file parser 30 s,
 #      the scenario-file decoders 20 s
 set -euo pipefail
@@ -51,12 +53,7 @@ cargo build -p dreamflow-core --target thumbv7em-none-eabihf --release --locked
 (cd firmware_tests/embedded_probe && cargo build --target thumbv7em-none-eabihf --release --locked)
 
 VENV="${DREAMFLOW_VENV:-$HOME/.cache/dreamflow/venv}"
-step "model_export: ruff"
-(cd model_export && "$VENV/bin/ruff" check . && "$VENV/bin/ruff" format --check .)
-
-step "model_export: pytest (parity with PyTorch and ONNX Runtime; figures printed)"
-(cd model_export && "$VENV/bin/python" -m pytest -q -s -p no:cacheprovider)
-
+BIN="$(pwd)/target/release/dreamflow"
 step "simulator Python bindings: rustfmt, clippy, maturin build, ruff, pytest"
 cargo build -q --release --locked -p dreamflow-cli
 (cd tools/sim/python && cargo fmt -- --check && cargo clippy -q --release --locked -- -D warnings)
@@ -64,7 +61,20 @@ rm -rf target/wheels-sim
 "$VENV/bin/maturin" build -q --release --locked -m tools/sim/python/Cargo.toml -i "$VENV/bin/python" -o target/wheels-sim
 "$VENV/bin/pip" install -q --force-reinstall --no-deps target/wheels-sim/dreamflow_sim-*.whl
 (cd tools/sim/python && "$VENV/bin/ruff" check . && "$VENV/bin/ruff" format --check . \
-  && DREAMFLOW_BIN="$(pwd)/../../../target/release/dreamflow" "$VENV/bin/python" -m pytest -q -s -p no:cacheprovider)
+  && DREAMFLOW_BIN="$BIN" "$VENV/bin/python" -m pytest -q -s -p no:cacheprovider)
+
+step "model_export: ruff"
+(cd model_export && "$VENV/bin/ruff" check . && "$VENV/bin/ruff" format --check .)
+
+step "model_export: pytest (parity with PyTorch and ONNX Runtime, rsl_rl checkpoints, the training pipeline's pieces)"
+# the training tests need the simulator wheel installed above: fail, not skip, without it
+"$VENV/bin/python" -c "import dreamflow_sim" || { echo "the simulator wheel is missing"; exit 1; }
+(cd model_export && DREAMFLOW_BIN="$BIN" "$VENV/bin/python" -m pytest -q -s -p no:cacheprovider)
+
+step "training pipeline smoke: part 1 (collection, VAEs, context, CFM and alternatives, Table I, export, runtime parity) and part 2 (PPO, export, dreamflow sim eval)"
+rm -rf target/train-smoke
+DREAMFLOW_BIN="$BIN" "$VENV/bin/dreamflow-train" part1 --smoke --out target/train-smoke
+DREAMFLOW_BIN="$BIN" "$VENV/bin/dreamflow-train" part2 --smoke --out target/train-smoke --part1 target/train-smoke/published
 
 step "fuzz smoke runs (weight-file parser 30 s, scenario-file decoders 20 s)"
 if rustup toolchain list | grep -q '^nightly' && command -v cargo-fuzz >/dev/null; then
