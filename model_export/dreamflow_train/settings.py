@@ -136,7 +136,7 @@ class Ppo:
     envs: int = 256
     policy_every: int = 5  # 10 Hz policy at the 50 Hz loop
     iterations: int = 1000
-    time_budget_min: float = 60.0  # per policy; the run stops between chunks of `save_interval` iterations
+    time_budget_min: float = 55.0  # per policy; the run stops between chunks of `save_interval` iterations
     steps_per_env: int = 32  # rollout length per iteration (3.2 s)
     learning_rate: float = 1e-3
     schedule: str = "adaptive"  # rsl_rl's KL-adaptive learning rate
