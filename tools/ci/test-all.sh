@@ -16,7 +16,8 @@
 #      checkpoints, the training pipeline's pieces); then the training
 #      pipeline's smoke runs (dreamflow-train part1/part2 --smoke)
 #   8. fuzz smoke runs (nightly + cargo-fuzz): the weight-file parser 30 s,
-#      the scenario-file decoders 20 s
+#      the scenario-file decoders 20 s, the link's frame decoders and the
+#      height-map datagram decoder 15 s each (executions printed)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 step() { printf '\n==> %s\n' "$*"; }
@@ -50,6 +51,7 @@ DREAMFLOW_REQUIRE_KERNELS=neon cargo test -p dreamflow-core --target aarch64-unk
 
 step "core build (thumbv7em-none-eabihf: no_std, no allocator)"
 cargo build -p dreamflow-core --target thumbv7em-none-eabihf --release --locked
+cargo build -p dreamflow-link --target thumbv7em-none-eabihf --release --locked
 (cd firmware_tests/embedded_probe && cargo build --target thumbv7em-none-eabihf --release --locked)
 
 VENV="${DREAMFLOW_VENV:-$HOME/.cache/dreamflow/venv}"
@@ -76,7 +78,7 @@ rm -rf target/train-smoke
 DREAMFLOW_BIN="$BIN" "$VENV/bin/dreamflow-train" part1 --smoke --out target/train-smoke
 DREAMFLOW_BIN="$BIN" "$VENV/bin/dreamflow-train" part2 --smoke --out target/train-smoke --part1 target/train-smoke/published
 
-step "fuzz smoke runs (weight-file parser 30 s, scenario-file decoders 20 s)"
+step "fuzz smoke runs (weight-file parser 30 s, scenario-file decoders 20 s, link frames 15 s, map datagrams 15 s)"
 if rustup toolchain list | grep -q '^nightly' && command -v cargo-fuzz >/dev/null; then
   corpus=runtime/core/fuzz/corpus/weight_file
   mkdir -p "$corpus"
@@ -89,6 +91,9 @@ if rustup toolchain list | grep -q '^nightly' && command -v cargo-fuzz >/dev/nul
   mkdir -p "$corpus"
   cp tools/sim/scenarios/* "$corpus/"
   (cd tools/sim/fuzz && cargo +nightly fuzz run --target-dir "$fuzz_target" map_file -- -max_total_time=20 -max_len=8192 2>&1 | tail -n 5)
+  for t in frames map_datagram; do
+    (cd runtime/link/fuzz && cargo +nightly fuzz run --target-dir "$fuzz_target" "$t" -- -max_total_time=15 -max_len=2048 2>&1 | tail -n 3)
+  done
 else
   echo "SKIP: fuzz smoke run needs the nightly toolchain and cargo-fuzz"
 fi
