@@ -117,7 +117,7 @@ pub struct Realtime {
 }
 
 /// Devices and files.
-#[derive(Debug, Clone, Deserialize, PartialEq, Default)]
+#[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct Io {
     /// The `.dfw` weight file.
@@ -126,8 +126,67 @@ pub struct Io {
     pub log: Option<PathBuf>,
     /// Serial device of the low-level controller link.
     pub serial: Option<String>,
-    /// CAN interface of the low-level controller link.
+    /// Serial baud rate.
+    pub baud: u32,
+    /// CAN interface of the low-level controller link (`vcan0`, `can0`;
+    /// `inproc` for the in-process test bus).
     pub can: Option<String>,
+    /// Lateness bound of link frames (ms; 0: no lateness check).
+    pub late_ms: f64,
+    /// UDP address to receive height-map datagrams on (`0.0.0.0:7411`).
+    pub map_udp: Option<String>,
+    /// A file of height-map datagrams (a fixed map, instead of UDP).
+    pub map_file: Option<PathBuf>,
+    /// The grid_map layer holding the elevation.
+    pub map_layer: String,
+    /// Fewest known cells (fraction) for a transformed map to be
+    /// delivered; below it the map is withheld (counted) and its watchdog
+    /// ages.
+    pub map_min_known: f32,
+}
+
+impl Default for Io {
+    fn default() -> Self {
+        Self {
+            weights: None,
+            log: None,
+            serial: None,
+            baud: 921_600,
+            can: None,
+            late_ms: 50.0,
+            map_udp: None,
+            map_file: None,
+            map_layer: "elevation".into(),
+            map_min_known: 0.2,
+        }
+    }
+}
+
+/// The navigation goal of a deployment run (odometry frame).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct GoalConfig {
+    /// Goal position (m); none: no goal (the loop stays in Ready).
+    pub position: Option<[f32; 2]>,
+    /// Goal id.
+    pub id: u32,
+}
+
+impl Default for GoalConfig {
+    fn default() -> Self {
+        Self {
+            position: None,
+            id: 1,
+        }
+    }
+}
+
+/// Operator levels of a deployment run.
+#[derive(Debug, Clone, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct OperatorConfig {
+    /// Enable motion from the start (otherwise the loop stays in Idle).
+    pub enable: bool,
 }
 
 /// The whole configuration.
@@ -144,6 +203,10 @@ pub struct Config {
     pub realtime: Realtime,
     /// Devices and files.
     pub io: Io,
+    /// Goal.
+    pub goal: GoalConfig,
+    /// Operator.
+    pub operator: OperatorConfig,
 }
 
 fn err(key: &str, message: impl Into<String>) -> ConfigError {
@@ -232,6 +295,22 @@ impl Config {
             if !(v.is_finite() && v > 0.0) {
                 return Err(err(k, format!("must be finite and > 0, got {v}")));
             }
+        }
+        if !(self.io.late_ms.is_finite() && self.io.late_ms >= 0.0) {
+            return Err(err("io.late_ms", "must be finite and >= 0"));
+        }
+        if self.io.baud == 0 {
+            return Err(err("io.baud", "must be > 0"));
+        }
+        if !(0.0..=1.0).contains(&self.io.map_min_known) {
+            return Err(err("io.map_min_known", "must be in [0, 1]"));
+        }
+        if self
+            .goal
+            .position
+            .is_some_and(|p| !p.iter().all(|v| v.is_finite()))
+        {
+            return Err(err("goal.position", "must be finite"));
         }
         if !(0..=99).contains(&self.realtime.fifo_priority) {
             return Err(err("realtime.fifo_priority", "must be 0 (off) or 1..=99"));

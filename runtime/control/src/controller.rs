@@ -102,6 +102,20 @@ impl<'w> Controller<'w> {
         self.mode
     }
 
+    /// The last accepted robot state.
+    pub fn last_state(&self) -> &RobotState {
+        &self.state
+    }
+
+    /// Age (ns) at `now_ns` of the last accepted state, map and goal.
+    pub fn input_ages(&self, now_ns: u64) -> [Option<u64>; 3] {
+        [
+            self.wd_state.age_ns(now_ns),
+            self.wd_map.age_ns(now_ns),
+            self.wd_goal.age_ns(now_ns),
+        ]
+    }
+
     /// Counters since start.
     pub fn counters(&self) -> Counters {
         self.counters

@@ -13,7 +13,9 @@
 //!   disk writer thread outside the tick) and bit-exact replay;
 //! - [`rt`]: the fixed-rate loop on absolute deadlines, with real-time
 //!   settings and deadline accounting;
-//! - [`config`]: the TOML configuration with errors that name the key.
+//! - [`config`]: the TOML configuration with errors that name the key;
+//! - [`robot`]: the robot interface every link implements, and the loop
+//!   over a list of devices.
 //!
 //! Behaviour is documented in `docs/control-loop.md`.
 
@@ -23,6 +25,7 @@ pub mod messages;
 pub mod observation;
 pub mod recorder;
 pub mod replay;
+pub mod robot;
 pub mod rt;
 pub mod safety;
 pub mod watchdog;

@@ -198,6 +198,19 @@ pub fn run_fixed_rate(
     stats: &mut LoopStats,
     mut body: impl FnMut(u64, u64, i64) -> bool,
 ) {
+    run_fixed_rate_with_stats(period_ns, spin_ns, max_ticks, stats, |t, d, w, _| {
+        body(t, d, w)
+    })
+}
+
+/// [`run_fixed_rate`] whose body also sees the accounting so far.
+pub fn run_fixed_rate_with_stats(
+    period_ns: u64,
+    spin_ns: u64,
+    max_ticks: u64,
+    stats: &mut LoopStats,
+    mut body: impl FnMut(u64, u64, i64, &LoopStats) -> bool,
+) {
     let mut deadline = monotonic_ns() + period_ns;
     for tick in 0..max_ticks {
         wait_until(deadline, spin_ns);
@@ -206,7 +219,7 @@ pub fn run_fixed_rate(
         if stats.wake_errors_ns.len() < stats.wake_errors_ns.capacity() {
             stats.wake_errors_ns.push(wake_error);
         }
-        let go_on = body(tick, deadline, wake_error);
+        let go_on = body(tick, deadline, wake_error, stats);
         stats.ticks += 1;
         let end = monotonic_ns();
         let next = deadline + period_ns;

@@ -35,6 +35,7 @@ use std::time::Instant;
 
 mod demo;
 mod eval;
+mod kinematic;
 mod sim;
 mod sim_robot;
 mod stages;
@@ -260,6 +261,16 @@ fn run(cmd: Command) -> Result<(), String> {
             run_ticks(&file.display().to_string(), &buf, ticks, kernels, seed)
         }
     }
+}
+
+/// Prints a line to stdout, ignoring a closed stdout (a real-time process
+/// must not die of its surroundings).
+pub fn say(args: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = out.write_fmt(args);
+    let _ = out.write_all(b"\n");
+    let _ = out.flush();
 }
 
 /// `dreamflow demo-fixture`: the paper-size test fixture in f32, f16 and

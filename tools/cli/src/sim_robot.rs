@@ -5,7 +5,9 @@
 //! the real-time loop against it; the tests below run the deterministic
 //! controller step against it.
 
+use dreamflow_control::controller::StepOutput;
 use dreamflow_control::messages::{Goal, HeightMap, Operator, RobotState, StepInputs};
+use dreamflow_control::robot::{Health, IoError, RobotIo};
 use dreamflow_core::weight_file::MapConfig;
 use dreamflow_sim::episode::{Episode, EpisodeConfig, EpisodeRecord};
 use dreamflow_sim::scenario::Scenario;
@@ -20,6 +22,10 @@ pub struct SimRobot {
     /// Poses since the start (for pictures).
     pub poses: Vec<Pose>,
     ended: Option<EpisodeRecord>,
+    /// The loop period (s) each command is applied for behind
+    /// [`RobotIo::send`].
+    pub dt: f32,
+    last_ns: Option<u64>,
 }
 
 impl SimRobot {
@@ -42,6 +48,8 @@ impl SimRobot {
             spec,
             poses,
             ended: None,
+            dt: 0.02,
+            last_ns: None,
         }
     }
 
@@ -105,6 +113,32 @@ impl SimRobot {
             self.poses.push(self.episode.robot.pose);
         }
     }
+}
+
+/// The simulated robot behind the loop's robot interface: `receive` is
+/// [`SimRobot::inputs`], `send` applies the command for `dt`.
+impl RobotIo for SimRobot {
+    fn name(&self) -> &str {
+        "simulator"
+    }
+    fn open(&mut self) -> Result<(), IoError> {
+        Ok(())
+    }
+    fn receive(&mut self, now_ns: u64, inputs: &mut StepInputs) {
+        self.inputs(now_ns, inputs);
+        self.last_ns = Some(now_ns);
+    }
+    fn send(&mut self, _now_ns: u64, out: &StepOutput) {
+        self.apply(out.command, self.dt);
+    }
+    fn health(&self, _now_ns: u64) -> Health {
+        Health {
+            open: true,
+            last_rx_ns: self.last_ns,
+            ..Default::default()
+        }
+    }
+    fn close(&mut self) {}
 }
 
 #[cfg(test)]

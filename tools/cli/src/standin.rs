@@ -5,13 +5,15 @@
 //! replay of such a log. Both are for trying the loop without hardware; the
 //! robot link is a separate issue.
 
+use crate::kinematic::KinematicRobot;
 use crate::sim_robot::SimRobot;
 use dreamflow_control::config::Config;
 use dreamflow_control::controller::Controller;
-use dreamflow_control::messages::{Goal, HeightMap, Operator, RobotState, StepInputs};
-use dreamflow_control::recorder::{record_len, LogHeader, Recorder, Timing};
+use dreamflow_control::messages::Operator;
+use dreamflow_control::recorder::{record_len, LogHeader, Recorder};
 use dreamflow_control::replay;
-use dreamflow_control::rt::{apply_realtime, monotonic_ns, run_fixed_rate, LoopStats};
+use dreamflow_control::robot::{drive, open_all, DriveOptions, RobotIo};
+use dreamflow_control::rt::apply_realtime;
 use dreamflow_core::{Dtype, Policy, WeightFile};
 use dreamflow_sim::episode::EpisodeConfig;
 use dreamflow_sim::scenario::Scenario;
@@ -81,26 +83,6 @@ pub fn run_loop(
     println!("real-time settings: {}", apply_realtime(&cfg.realtime));
     let mut ctl = Box::new(Controller::new(cfg.clone(), policy));
     let dt = 1.0 / cfg.rates.loop_hz as f32;
-    let (mut pos, mut yaw, mut vel) = ([0f32; 2], 0f32, [0f32; 3]);
-    let mut inputs = Box::new(StepInputs {
-        state: None,
-        goal: None,
-        map: Some(HeightMap {
-            len: cells as u16,
-            ..Default::default()
-        }),
-        operator: Operator {
-            enable: true,
-            estop: false,
-            reset: false,
-        },
-    });
-    for (i, c) in inputs.map.as_mut().expect("map").cells[..cells]
-        .iter_mut()
-        .enumerate()
-    {
-        *c = if i % 5 == 0 { f32::NAN } else { 0.0 };
-    }
     let geo = ctl.policy().config().map;
     let png = sim.as_ref().and_then(|t| t.png.clone());
     let mut robot = sim.map(|t| {
@@ -112,79 +94,50 @@ pub fn run_loop(
             t.scenario.goal[0],
             t.scenario.goal[1]
         );
-        SimRobot::new(t.scenario, t.seed, &geo, &t.episode)
+        let mut r = SimRobot::new(t.scenario, t.seed, &geo, &t.episode);
+        r.dt = dt;
+        r
     });
     let ticks = (seconds * cfg.rates.loop_hz).round() as u64;
     // The pose trace grows inside the loop: reserve it up front.
     if let Some(r) = robot.as_mut() {
         r.poses.reserve(ticks as usize + 1);
     }
-    let mut stats = LoopStats::with_capacity(ticks as usize);
-    let mut last = None;
-    run_fixed_rate(
-        cfg.period_ns(),
-        cfg.realtime.spin_us as u64 * 1000,
-        ticks,
-        &mut stats,
-        |tick, deadline, wake| {
-            let t0 = monotonic_ns();
-            if let Some(r) = robot.as_mut() {
-                r.inputs(deadline, &mut inputs);
-            } else {
-                inputs.state = Some(RobotState {
-                    stamp_ns: deadline,
-                    base_lin_vel: [vel[0], vel[1], 0.0],
-                    base_ang_vel: [0.0, 0.0, vel[2]],
-                    projected_gravity: [0.0, 0.0, -1.0],
-                    position: pos,
-                    yaw,
-                    ..Default::default()
-                });
-                inputs.goal = Some(Goal {
-                    stamp_ns: deadline,
-                    position: [4.0, 0.5],
-                    id: 1,
-                });
-            }
-            inputs.restamp(deadline);
-            let out = ctl.step(deadline, &inputs);
-            let compute = (monotonic_ns() - t0) as u32;
-            rec.push(
-                deadline,
-                &inputs,
-                &out,
-                Timing {
-                    wake_error_ns: wake,
-                    compute_ns: compute,
-                },
-            );
-            if let Some(r) = robot.as_mut() {
-                r.apply(out.command, dt);
-                let p = r.poses.last().expect("start pose");
-                (pos, yaw) = ([p.x, p.y], p.yaw);
-            } else {
-                let (s, c) = yaw.sin_cos();
-                pos[0] += (c * out.command[0] - s * out.command[1]) * dt;
-                pos[1] += (s * out.command[0] + c * out.command[1]) * dt;
-                yaw += out.command[2] * dt;
-                vel = out.command;
-            }
-            if tick % (cfg.rates.loop_hz as u64) == 0 {
-                println!(
-                    "t {:>5.1} s  mode {:?}  cmd ({:+.3}, {:+.3}, {:+.3})  pos ({:+.2}, {:+.2})",
-                    tick as f64 / cfg.rates.loop_hz,
-                    out.mode,
-                    out.command[0],
-                    out.command[1],
-                    out.command[2],
-                    pos[0],
-                    pos[1]
-                );
-            }
-            last = Some(out);
-            true
+    let mut standin = KinematicRobot::new(dt, cells);
+    let mut devices: Vec<Box<dyn RobotIo + '_>> = match robot.as_mut() {
+        Some(r) => vec![Box::new(r)],
+        None => vec![Box::new(&mut standin)],
+    };
+    open_all(&mut devices).map_err(|e| e.to_string())?;
+    let opts = DriveOptions {
+        max_ticks: ticks,
+        operator: Operator {
+            enable: true,
+            estop: false,
+            reset: false,
         },
-    );
+        stop: None,
+        status_every: cfg.rates.loop_hz as u64,
+    };
+    let hz = cfg.rates.loop_hz;
+    let (stats, last) = drive(&mut ctl, &mut devices, Some(&rec), &opts, |st| {
+        let p = st.controller.last_state().position;
+        let c = st.out.command;
+        crate::say(format_args!(
+            "t {:>5.1} s  mode {:?}  cmd ({:+.3}, {:+.3}, {:+.3})  pos ({:+.2}, {:+.2})",
+            (st.ticks - 1) as f64 / hz,
+            st.out.mode,
+            c[0],
+            c[1],
+            c[2],
+            p[0],
+            p[1]
+        ));
+    });
+    for d in devices.iter_mut() {
+        d.close();
+    }
+    drop(devices);
     let dropped = rec.dropped();
     let written = rec.finish().map_err(|e| e.to_string())?;
     let (p50, p99, p999, max) = stats.percentiles().unwrap_or_default();
