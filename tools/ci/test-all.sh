@@ -3,10 +3,12 @@
 #   1. setup (installs what is missing)
 #   2. formatting and lints (rustfmt; clippy with warnings denied, host and aarch64)
 #   3. the workspace tests on x86-64 (kernels vs reference, pipeline vs oracle,
-#      weight-file faults, zero allocation, callgrind instruction counts)
+#      weight-file faults, zero allocation, callgrind instruction counts, the
+#      link protocol, and dreamflow run --config against the robot and map
+#      stubs over pseudo-terminals and UDP with injected faults)
 #   4. the core's tests on aarch64 under qemu-user (NEON kernels)
-#   5. the core built for thumbv7em-none-eabihf (no_std, no allocator), and a
-#      no_std static library linking it
+#   5. the core and the link protocol crate built for thumbv7em-none-eabihf
+#      (no_std, no allocator), and a no_std static library linking the core
 #   6. the simulator's Python bindings: built with maturin, installed into
 #      the venv, ruff, pytest (shapes, auto-reset, bad inputs, and the same
 #      bytes as the Rust CLI for the same seed and commands)

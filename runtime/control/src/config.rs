@@ -408,3 +408,19 @@ mod tests {
         assert_eq!(c.io.serial.as_deref(), Some("/dev/ttyUSB0"));
     }
 }
+
+#[cfg(test)]
+mod deploy_examples {
+    use super::Config;
+
+    #[test]
+    fn the_shipped_deployment_examples_parse() {
+        for f in ["nuc-x86_64.toml", "jetson-aarch64.toml"] {
+            let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../deploy")
+                .join(f);
+            let c = Config::load(&p).unwrap_or_else(|e| panic!("{f}: {e}"));
+            assert!(c.io.serial.is_some() && c.io.map_udp.is_some() && c.operator.enable);
+        }
+    }
+}

@@ -5,6 +5,11 @@
 //! - `dreamflow inspect F.dfw` checks a weight file and prints its summary;
 //! - `dreamflow run F.dfw [--ticks N] [--kernels PATH]` loads a file and
 //!   runs the tick on seeded synthetic inputs, printing actions and timing;
+//! - `dreamflow run --config deploy.toml [--seconds S]` is the deployment:
+//!   the robot link and the height-map feed, the real-time loop with the
+//!   safety layer and the flight recorder, a status line a second;
+//! - `dreamflow stub robot --serial PATH` and `dreamflow stub maps --udp
+//!   ADDR` are the robot-side stubs (the simulator behind the real links);
 //! - `dreamflow demo [--episodes N] [--out DIR]`: the shipped DreamFlow
 //!   policy drives the simulated Go2 through Maze Easy, Maze Hard and
 //!   Hallway (figures, tick latency, top views); without shipped weights
@@ -34,12 +39,14 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 mod demo;
+mod deploy;
 mod eval;
 mod kinematic;
 mod sim;
 mod sim_robot;
 mod stages;
 mod standin;
+mod stub;
 
 #[derive(Parser)]
 #[command(name = "dreamflow", version, about = "DreamFlow Runtime command line")]
@@ -157,10 +164,26 @@ enum Command {
     /// The simulator: baseline runs and pictures, scenario files, traces.
     #[command(subcommand)]
     Sim(sim::SimCommand),
-    /// Load a weight file and run ticks on seeded synthetic inputs.
+    /// Robot-side stubs over the real links: `stub robot --serial PATH`,
+    /// `stub maps --udp ADDR`.
+    #[command(subcommand)]
+    Stub(stub::StubCommand),
+    /// Load a weight file and run ticks on seeded synthetic inputs; or,
+    /// with `--config deploy.toml`, the deployment: the configured robot
+    /// link and height-map feed, the real-time loop, a status line a
+    /// second.
     Run {
-        /// The `.dfw` file.
-        file: PathBuf,
+        /// The `.dfw` file (synthetic ticks).
+        #[arg(required_unless_present = "config")]
+        file: Option<PathBuf>,
+        /// Deployment configuration (TOML: the loop's keys plus io.serial,
+        /// io.map_udp or io.map_file, io.weights, [goal], [operator]).
+        #[arg(long, conflicts_with = "file")]
+        config: Option<PathBuf>,
+        /// With --config: stop after this many seconds (default: until
+        /// SIGINT or SIGTERM).
+        #[arg(long, requires = "config")]
+        seconds: Option<f64>,
         /// Number of ticks.
         #[arg(long, default_value_t = 1000)]
         ticks: usize,
@@ -251,12 +274,20 @@ fn run(cmd: Command) -> Result<(), String> {
             out,
             kernels,
         } => stages::run(&file, &inputs, &out, kernels),
+        Command::Stub(cmd) => stub::run(cmd),
+        Command::Run {
+            config: Some(config),
+            seconds,
+            ..
+        } => deploy::run(&config, seconds),
         Command::Run {
             file,
             ticks,
             kernels,
             seed,
+            ..
         } => {
+            let file = file.ok_or("a weight file or --config is required")?;
             let buf = AlignedBuf::read(&file).map_err(|e| format!("{}: {e}", file.display()))?;
             run_ticks(&file.display().to_string(), &buf, ticks, kernels, seed)
         }

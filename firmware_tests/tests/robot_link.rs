@@ -1,0 +1,701 @@
+//! Hardware in the loop without hardware: `dreamflow run --config` as one
+//! process, `dreamflow stub robot --serial` and `dreamflow stub maps --udp`
+//! as two others, connected through two pseudo-terminal pairs (openpty)
+//! with this test relaying between their masters, and UDP on loopback
+//! relayed through this test too. The relays inject the faults: corrupted,
+//! duplicated, reordered and delayed frames; a frozen, an all-unknown and
+//! a far-away map stream. Every fault must end in a zero command (seen on
+//! the wire, by the relay) and clear back to Active; killing and
+//! restarting the robot stub too; and killing the runtime must make the
+//! stub stop the robot by itself.
+//!
+//! Timing-independent: every wait is bounded by a generous timeout and the
+//! assertions are on behaviour (modes, zero commands, counters).
+
+use dreamflow_link::can::Direction;
+use dreamflow_link::endpoint::Endpoint;
+use dreamflow_link::heightmap;
+use dreamflow_link::msg::Message;
+use std::io::{BufRead, BufReader};
+use std::net::UdpSocket;
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread;
+use std::time::{Duration, Instant};
+
+const RUNTIME_MODE_ACTIVE: u8 = 2;
+
+fn bin() -> PathBuf {
+    if let Ok(p) = std::env::var("DREAMFLOW_BIN") {
+        return p.into();
+    }
+    // target/<profile>/deps/this-test -> target/<profile>/dreamflow
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().unwrap().parent().unwrap();
+    let p = dir.join("dreamflow");
+    if !p.exists() {
+        let status = Command::new(env!("CARGO"))
+            .args(["build", "-p", "dreamflow-cli"])
+            .status()
+            .unwrap();
+        assert!(status.success());
+    }
+    p
+}
+
+/// A pseudo-terminal pair: the master (ours) and the slave's path. The
+/// slave stays open here too, so that the master never reads EIO while the
+/// process on the slave side is down.
+struct Pty {
+    master: OwnedFd,
+    _slave: OwnedFd,
+    path: String,
+}
+
+fn pty() -> Pty {
+    let (mut m, mut s) = (0, 0);
+    let mut name = [0 as libc::c_char; 128];
+    // SAFETY: valid pointers; openpty fills the two fds and the name.
+    let r = unsafe {
+        libc::openpty(
+            &mut m,
+            &mut s,
+            name.as_mut_ptr(),
+            std::ptr::null(),
+            std::ptr::null(),
+        )
+    };
+    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
+    // SAFETY: fds just returned by openpty, owned from here on.
+    let (master, slave) = unsafe { (OwnedFd::from_raw_fd(m), OwnedFd::from_raw_fd(s)) };
+    // Raw mode on the slave (no echo, no line discipline), non-blocking
+    // master.
+    unsafe {
+        let mut t: libc::termios = std::mem::zeroed();
+        libc::tcgetattr(slave.as_raw_fd(), &mut t);
+        libc::cfmakeraw(&mut t);
+        libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &t);
+        let fl = libc::fcntl(master.as_raw_fd(), libc::F_GETFL);
+        libc::fcntl(master.as_raw_fd(), libc::F_SETFL, fl | libc::O_NONBLOCK);
+    }
+    // SAFETY: name is NUL-terminated by openpty.
+    let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }
+        .to_string_lossy()
+        .into_owned();
+    Pty {
+        master,
+        _slave: slave,
+        path,
+    }
+}
+
+fn read_fd(fd: &OwnedFd, buf: &mut [u8]) -> usize {
+    // SAFETY: valid fd and buffer.
+    let n = unsafe { libc::read(fd.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len()) };
+    n.max(0) as usize
+}
+
+fn write_fd(fd: &OwnedFd, bytes: &[u8]) {
+    let mut off = 0;
+    let t0 = Instant::now();
+    while off < bytes.len() && t0.elapsed() < Duration::from_millis(200) {
+        // SAFETY: valid fd and buffer.
+        let n = unsafe {
+            libc::write(
+                fd.as_raw_fd(),
+                bytes[off..].as_ptr().cast(),
+                bytes.len() - off,
+            )
+        };
+        if n > 0 {
+            off += n as usize;
+        } else {
+            thread::sleep(Duration::from_millis(1));
+        }
+    }
+}
+
+/// What the serial relay does to the frames from the robot.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Fault {
+    None,
+    Corrupt,
+    Duplicate,
+    Reorder,
+    Delay(u64),
+}
+
+/// What the map relay does.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum MapFault {
+    None,
+    Freeze,
+    Unknown,
+    Far,
+}
+
+#[derive(Default)]
+struct Seen {
+    /// (time, velocity, runtime mode) of every command from the runtime.
+    commands: Vec<(Instant, [f32; 3], u8)>,
+}
+
+struct Relay {
+    fault: Arc<Mutex<Fault>>,
+    map_fault: Arc<Mutex<MapFault>>,
+    seen: Arc<Mutex<Seen>>,
+    stop: Arc<AtomicBool>,
+}
+
+/// Splits a byte stream into frames at 0x00 delimiters (each returned
+/// with its delimiter).
+struct Splitter(Vec<u8>);
+
+impl Splitter {
+    fn push(&mut self, bytes: &[u8], mut f: impl FnMut(Vec<u8>)) {
+        for &b in bytes {
+            self.0.push(b);
+            if b == 0 {
+                let frame = std::mem::take(&mut self.0);
+                if frame.len() > 1 {
+                    f(frame);
+                }
+            }
+        }
+    }
+}
+
+fn start_serial_relay(runtime: Pty, robot: Pty, r: &Relay) -> thread::JoinHandle<()> {
+    let (fault, seen, stop) = (r.fault.clone(), r.seen.clone(), r.stop.clone());
+    thread::spawn(move || {
+        let mut to_robot = Splitter(Vec::new());
+        let mut to_runtime = Splitter(Vec::new());
+        let mut watcher = Endpoint::new(Direction::ToRuntime, 0);
+        let mut held: Vec<Vec<u8>> = Vec::new();
+        let mut delayed: Vec<(Instant, Vec<u8>)> = Vec::new();
+        let mut buf = [0u8; 4096];
+        while !stop.load(Ordering::Relaxed) {
+            let n = read_fd(&runtime.master, &mut buf);
+            if n > 0 {
+                let mut out = Vec::new();
+                to_robot.push(&buf[..n], |fr| out.push(fr));
+                for fr in out {
+                    watcher.on_bytes(&fr, 0, |_, m| {
+                        if let Message::Command(c) = m {
+                            seen.lock().unwrap().commands.push((
+                                Instant::now(),
+                                c.velocity,
+                                c.runtime_mode,
+                            ));
+                        }
+                    });
+                    write_fd(&robot.master, &fr);
+                }
+            }
+            let n = read_fd(&robot.master, &mut buf);
+            let f = *fault.lock().unwrap();
+            if f == Fault::None || !matches!(f, Fault::Delay(_)) {
+                for (_, fr) in delayed.drain(..) {
+                    write_fd(&runtime.master, &fr);
+                }
+            }
+            if n > 0 {
+                let mut frames = Vec::new();
+                to_runtime.push(&buf[..n], |fr| frames.push(fr));
+                for mut fr in frames {
+                    match f {
+                        Fault::None => write_fd(&runtime.master, &fr),
+                        Fault::Corrupt => {
+                            // Flip a bit inside the stuffed bytes (never
+                            // making a zero): the CRC catches it.
+                            let k = fr.len() / 2;
+                            fr[k] = if fr[k] == 0x01 { 0x03 } else { fr[k] ^ 0x01 };
+                            if fr[k] == 0 {
+                                fr[k] = 0x55;
+                            }
+                            write_fd(&runtime.master, &fr);
+                        }
+                        Fault::Duplicate => {
+                            write_fd(&runtime.master, &fr);
+                            write_fd(&runtime.master, &fr);
+                        }
+                        Fault::Reorder => {
+                            // Two ticks (state and heartbeat each),
+                            // sent newest first: the older frame of each
+                            // stream comes after the newer.
+                            held.push(fr);
+                            if held.len() == 4 {
+                                for fr in held.iter().rev() {
+                                    write_fd(&runtime.master, fr);
+                                }
+                                held.clear();
+                            }
+                        }
+                        Fault::Delay(ms) => {
+                            delayed.push((Instant::now() + Duration::from_millis(ms), fr))
+                        }
+                    }
+                }
+            }
+            let now = Instant::now();
+            while delayed.first().is_some_and(|(t, _)| *t <= now) {
+                let (_, fr) = delayed.remove(0);
+                write_fd(&runtime.master, &fr);
+            }
+            thread::sleep(Duration::from_micros(500));
+        }
+    })
+}
+
+fn start_map_relay(listen: UdpSocket, to: String, r: &Relay) -> thread::JoinHandle<()> {
+    let (fault, stop) = (r.map_fault.clone(), r.stop.clone());
+    thread::spawn(move || {
+        listen
+            .set_read_timeout(Some(Duration::from_millis(50)))
+            .unwrap();
+        let out = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut buf = [0u8; 2048];
+        while !stop.load(Ordering::Relaxed) {
+            let Ok(n) = listen.recv(&mut buf) else {
+                continue;
+            };
+            let d = &mut buf[..n];
+            let f = *fault.lock().unwrap();
+            let rewrite = |d: &mut [u8], g: &dyn Fn(&mut [u8])| {
+                g(d);
+                let k = d.len() - 4;
+                let c = dreamflow_link::crc32(&d[..k]);
+                d[k..].copy_from_slice(&c.to_le_bytes());
+            };
+            match f {
+                MapFault::None => {}
+                MapFault::Freeze => continue,
+                MapFault::Unknown => rewrite(d, &|d| {
+                    let k = d.len() - 4;
+                    for c in d[heightmap::HEADER_LEN..k].chunks_mut(4) {
+                        c.copy_from_slice(&f32::NAN.to_le_bytes());
+                    }
+                }),
+                MapFault::Far => rewrite(d, &|d| {
+                    let x = f32::from_le_bytes(d[28..32].try_into().unwrap()) + 40.0;
+                    d[28..32].copy_from_slice(&x.to_le_bytes());
+                }),
+            }
+            let _ = out.send_to(d, to.as_str());
+        }
+    })
+}
+
+/// A child whose stdout lines are collected.
+struct Proc {
+    child: Child,
+    lines: Arc<Mutex<Vec<String>>>,
+}
+
+impl Proc {
+    fn spawn(args: &[&str]) -> Proc {
+        let mut child = Command::new(bin())
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let lines = Arc::new(Mutex::new(Vec::new()));
+        for r in [
+            Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
+            Box::new(child.stderr.take().unwrap()),
+        ] {
+            let l = lines.clone();
+            thread::spawn(move || {
+                for line in BufReader::new(r).lines().map_while(Result::ok) {
+                    l.lock().unwrap().push(line);
+                }
+            });
+        }
+        Proc { child, lines }
+    }
+
+    fn wait_line(&self, what: &str, pred: impl Fn(&str) -> bool, timeout_s: u64) -> String {
+        let t0 = Instant::now();
+        loop {
+            if let Some(l) = self.lines.lock().unwrap().iter().rev().find(|l| pred(l)) {
+                return l.clone();
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(timeout_s),
+                "timed out waiting for {what}; output:\n{}",
+                self.lines.lock().unwrap().join("\n")
+            );
+            thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn last(&self, pred: impl Fn(&str) -> bool) -> Option<String> {
+        self.lines
+            .lock()
+            .unwrap()
+            .iter()
+            .rev()
+            .find(|l| pred(l))
+            .cloned()
+    }
+
+    fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+fn free_udp_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Waits until the relay saw a command with `pred` after `since`.
+fn wait_command(
+    seen: &Mutex<Seen>,
+    since: Instant,
+    what: &str,
+    timeout_s: u64,
+    pred: impl Fn(&[f32; 3], u8) -> bool,
+) -> Instant {
+    let t0 = Instant::now();
+    loop {
+        if let Some((t, _, _)) = seen
+            .lock()
+            .unwrap()
+            .commands
+            .iter()
+            .find(|(t, v, m)| *t >= since && pred(v, *m))
+        {
+            return *t;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(timeout_s),
+            "timed out waiting for {what}"
+        );
+        thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn zero(v: &[f32; 3], mode: u8) -> bool {
+    *v == [0.0; 3] && mode != RUNTIME_MODE_ACTIVE
+}
+
+fn active(v: &[f32; 3], mode: u8) -> bool {
+    mode == RUNTIME_MODE_ACTIVE && *v != [0.0; 3]
+}
+
+/// A number after `key ` in the last line containing `device`.
+fn counter(line: &str, device: &str, key: &str) -> u64 {
+    let part = line.split('|').find(|p| p.contains(device)).unwrap_or("");
+    let mut it = part.split_whitespace();
+    while let Some(w) = it.next() {
+        if w == key {
+            return it.next().and_then(|v| v.parse().ok()).unwrap_or(0);
+        }
+    }
+    0
+}
+
+struct Rig {
+    relay: Relay,
+    robot_path: String,
+    pose_port: u16,
+    runtime: Option<Proc>,
+    robot: Option<Proc>,
+    _maps: Proc,
+    cfg: PathBuf,
+    dir: PathBuf,
+}
+
+impl Rig {
+    fn start(name: &str) -> Rig {
+        let dir = std::env::temp_dir().join(format!("dreamflow-hil-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let weights = dir.join("fixture.dfw");
+        let out = Command::new(bin())
+            .args(["fixture", "--dtype", "int8", "--out"])
+            .arg(&weights)
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        let (a, b) = (pty(), pty());
+        let (runtime_path, robot_path) = (a.path.clone(), b.path.clone());
+        let relay = Relay {
+            fault: Arc::new(Mutex::new(Fault::None)),
+            map_fault: Arc::new(Mutex::new(MapFault::None)),
+            seen: Arc::new(Mutex::new(Seen::default())),
+            stop: Arc::new(AtomicBool::new(false)),
+        };
+        start_serial_relay(a, b, &relay);
+        let map_in = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let map_in_addr = map_in.local_addr().unwrap().to_string();
+        let runtime_map = format!("127.0.0.1:{}", free_udp_port());
+        start_map_relay(map_in, runtime_map.clone(), &relay);
+        let pose_port = free_udp_port();
+        let pose = format!("127.0.0.1:{pose_port}");
+        let robot = Proc::spawn(&[
+            "stub",
+            "robot",
+            "--serial",
+            &robot_path,
+            "--pose-to",
+            &pose,
+            "--scenario",
+            "maze-easy",
+            "--seed",
+            "3",
+        ]);
+        let goal_line = robot.wait_line("the scenario line", |l| l.starts_with("scenario"), 60);
+        let goal = goal_line
+            .split("goal (")
+            .nth(1)
+            .unwrap()
+            .trim_end_matches(')');
+        let maps = Proc::spawn(&[
+            "stub",
+            "maps",
+            "--udp",
+            &map_in_addr,
+            "--pose-from",
+            &pose,
+            "--scenario",
+            "maze-easy",
+            "--seed",
+            "3",
+        ]);
+        let cfg = dir.join("deploy.toml");
+        std::fs::write(
+            &cfg,
+            format!(
+                "[io]\nweights = {:?}\nserial = {runtime_path:?}\nmap_udp = {runtime_map:?}\nlog = {:?}\n[goal]\nposition = [{goal}]\n[operator]\nenable = true\n",
+                weights.display().to_string(),
+                dir.join("run.dflog").display().to_string()
+            ),
+        )
+        .unwrap();
+        let mut rig = Rig {
+            relay,
+            robot_path,
+            pose_port,
+            runtime: None,
+            robot: Some(robot),
+            _maps: maps,
+            cfg,
+            dir,
+        };
+        rig.start_runtime();
+        rig
+    }
+
+    fn start_runtime(&mut self) {
+        let cfg = self.cfg.display().to_string();
+        self.runtime = Some(Proc::spawn(&["run", "--config", &cfg, "--seconds", "600"]));
+    }
+
+    fn runtime(&self) -> &Proc {
+        self.runtime.as_ref().unwrap()
+    }
+
+    fn seen(&self) -> &Mutex<Seen> {
+        &self.relay.seen
+    }
+
+    /// Injects `fault` until a zero command came, then clears it and waits
+    /// for Active again; returns the status line at the stop.
+    fn stop_and_recover(&self, what: &str, set: impl Fn(bool)) -> String {
+        let t0 = Instant::now();
+        set(true);
+        wait_command(
+            self.seen(),
+            t0,
+            &format!("a zero command under {what}"),
+            60,
+            zero,
+        );
+        thread::sleep(Duration::from_millis(1500));
+        let line = self.runtime().last(|l| l.starts_with("status")).unwrap();
+        set(false);
+        let t1 = Instant::now();
+        wait_command(
+            self.seen(),
+            t1,
+            &format!("Active again after {what}"),
+            90,
+            active,
+        );
+        line
+    }
+}
+
+impl Drop for Rig {
+    fn drop(&mut self) {
+        self.relay.stop.store(true, Ordering::Relaxed);
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+#[test]
+fn the_runtime_drives_the_stubs_over_a_pty_and_udp_and_every_fault_stops_it() {
+    let mut rig = Rig::start("faults");
+    let t0 = Instant::now();
+    // End to end: commands flow and the loop reaches Active.
+    wait_command(
+        rig.seen(),
+        t0,
+        "Active with a non-zero command",
+        120,
+        active,
+    );
+    rig.runtime().wait_line(
+        "a status line in Active",
+        |l| l.starts_with("status") && l.contains("mode Active"),
+        60,
+    );
+    let moved = rig.robot.as_ref().unwrap().wait_line(
+        "the stub walking",
+        |l| l.contains("mode Walk pos"),
+        60,
+    );
+    println!("end to end: {moved}");
+
+    let fault = rig.relay.fault.clone();
+    let set = |f: Fault| {
+        let fault = fault.clone();
+        move |on: bool| *fault.lock().unwrap() = if on { f } else { Fault::None }
+    };
+    let line = rig.stop_and_recover("corrupted frames", set(Fault::Corrupt));
+    assert!(
+        counter(&line, "serial", "crc") + counter(&line, "serial", "framing") > 0,
+        "{line}"
+    );
+    println!("corrupted: {line}");
+    let line = rig.stop_and_recover("delayed frames", set(Fault::Delay(400)));
+    assert!(counter(&line, "serial", "late") > 0, "{line}");
+    println!("delayed: {line}");
+    // Duplicates and reordering are rejected and counted; the stream goes
+    // on (every frame still arrives once, in time).
+    for (f, key) in [(Fault::Duplicate, "dup"), (Fault::Reorder, "reordered")] {
+        set(f)(true);
+        let t = Instant::now();
+        let line = loop {
+            let l = rig.runtime().last(|l| l.starts_with("status")).unwrap();
+            if counter(&l, "serial", key) > 0 {
+                break l;
+            }
+            assert!(
+                t.elapsed() < Duration::from_secs(60),
+                "no {key} counted: {l}"
+            );
+            thread::sleep(Duration::from_millis(200));
+        };
+        set(f)(false);
+        println!("{f:?}: {line}");
+    }
+
+    let mf = rig.relay.map_fault.clone();
+    let set_map = |f: MapFault| {
+        let mf = mf.clone();
+        move |on: bool| *mf.lock().unwrap() = if on { f } else { MapFault::None }
+    };
+    let line = rig.stop_and_recover("a frozen map stream", set_map(MapFault::Freeze));
+    println!("frozen maps: {line}");
+    let line = rig.stop_and_recover("an all-unknown map", set_map(MapFault::Unknown));
+    assert!(counter(&line, "maps", "withheld") > 0, "{line}");
+    let line = rig.stop_and_recover("a map from a far pose", set_map(MapFault::Far));
+    assert!(counter(&line, "maps", "withheld") > 0, "{line}");
+    println!("far map: {line}");
+
+    // The robot stub killed and restarted.
+    let path = rig.robot_path.clone();
+    let pose = format!("127.0.0.1:{}", rig.pose_port);
+    let t = Instant::now();
+    rig.robot.as_mut().unwrap().kill();
+    wait_command(
+        rig.seen(),
+        t,
+        "a zero command with the robot stub dead",
+        60,
+        zero,
+    );
+    rig.robot = Some(Proc::spawn(&[
+        "stub",
+        "robot",
+        "--serial",
+        &path,
+        "--pose-to",
+        &pose,
+        "--scenario",
+        "maze-easy",
+        "--seed",
+        "3",
+    ]));
+    let t = Instant::now();
+    wait_command(
+        rig.seen(),
+        t,
+        "Active again with the robot stub back",
+        120,
+        active,
+    );
+
+    // The runtime killed: the stub stops the robot by itself.
+    rig.runtime.as_mut().unwrap().kill();
+    let l = rig.robot.as_ref().unwrap().wait_line(
+        "the stub's own stop",
+        |l| l.contains("-> LinkLost"),
+        30,
+    );
+    println!("runtime killed: {l}");
+    // And the runtime restarted: the stub walks again.
+    rig.start_runtime();
+    rig.robot.as_ref().unwrap().wait_line(
+        "the stub walking again",
+        |l| l.contains("LinkLost -> Walk"),
+        120,
+    );
+}
+
+#[test]
+fn bad_configurations_and_devices_are_one_line_and_a_failure() {
+    let dir = std::env::temp_dir().join(format!("dreamflow-hil-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let weights = dir.join("w.dfw");
+    assert!(Command::new(bin())
+        .args(["fixture", "--size", "small", "--out"])
+        .arg(&weights)
+        .status()
+        .unwrap()
+        .success());
+    let w = weights.display().to_string();
+    for (toml, needle) in [
+        ("[limits]\nvx_max = -1.0\n".to_string(), "limits.vx_max"),
+        ("[io]\nserial = \"/dev/pts/x\"\n".to_string(), "io.weights"),
+        (format!("[io]\nweights = \"{w}.missing\"\n"), "io.weights"),
+        (format!("[io]\nweights = {w:?}\n"), "io.serial"),
+        (format!("[io]\nweights = {w:?}\nserial = \"/dev/no-such-tty\"\nmap_udp = \"127.0.0.1:0\"\n"), "/dev/no-such-tty"),
+        (format!("[io]\nweights = {w:?}\nserial = \"/dev/no-such-tty\"\nmap_udp = \"not an address\"\n"), "/dev/no-such-tty"),
+    ] {
+        let cfg = dir.join("c.toml");
+        std::fs::write(&cfg, &toml).unwrap();
+        let out = Command::new(bin()).args(["run", "--config"]).arg(&cfg).output().unwrap();
+        assert!(!out.status.success(), "{toml}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(err.contains(needle), "{toml}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,217 @@
+//! `dreamflow run --config deploy.toml`: the deployment entry point. It
+//! opens the configured devices (the robot link, the height-map feed, the
+//! goal), runs the fixed-rate loop with the safety layer and the flight
+//! recorder, and prints a status line once a second: rate, overruns,
+//! input ages, link counters, mode. A bad configuration, missing weights
+//! or an unavailable device is one line naming the key or device, and a
+//! non-zero exit. At run time nothing from outside stops the process: bad
+//! frames, a vanished device or a closed stdout are counted or ignored,
+//! and the safe command goes on. SIGINT and SIGTERM stop the loop, which
+//! then sends a last zero command.
+
+use dreamflow_control::config::Config;
+use dreamflow_control::controller::Controller;
+use dreamflow_control::messages::Operator;
+use dreamflow_control::recorder::{record_len, LogHeader, Recorder};
+use dreamflow_control::robot::{drive, open_all, DriveOptions, RobotIo, Status};
+use dreamflow_control::rt::apply_realtime;
+use dreamflow_core::{Policy, WeightFile};
+use dreamflow_io::maps::{MapFeed, MapSource};
+use dreamflow_io::serial::SerialLink;
+use dreamflow_io::GoalSource;
+use dreamflow_testkit::AlignedBuf;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::Relaxed);
+}
+
+fn install_signals() {
+    // SAFETY: the handler only stores to an atomic (async-signal-safe).
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+}
+
+fn age(a: Option<u64>) -> String {
+    a.map_or("never".into(), |ns| format!("{:.2}", ns as f64 * 1e-9))
+}
+
+/// Runs the deployment loop of `config` for `seconds` (default: until a
+/// signal).
+pub fn run(config: &Path, seconds: Option<f64>) -> Result<(), String> {
+    let text = std::fs::read_to_string(config)
+        .map_err(|e| format!("{}: cannot read the configuration: {e}", config.display()))?;
+    let cfg = Config::from_toml(&text)
+        .map_err(|e| format!("{}: {}: {}", config.display(), e.key, e.message))?;
+    let wpath = cfg
+        .io
+        .weights
+        .clone()
+        .ok_or("io.weights: missing: the deployment needs a weight file")?;
+    let buf =
+        AlignedBuf::read(&wpath).map_err(|e| format!("io.weights: {}: {e}", wpath.display()))?;
+    let file = WeightFile::parse(buf.bytes())
+        .map_err(|e| format!("io.weights: {}: {e}", wpath.display()))?;
+    let policy = Policy::new(&file).map_err(|e| format!("io.weights: {}: {e}", wpath.display()))?;
+    let geo = policy.config().map;
+    let cells = geo.cells();
+    let mut devices: Vec<Box<dyn RobotIo>> = Vec::new();
+    let late_us = (cfg.io.late_ms * 1000.0) as u64;
+    match (&cfg.io.serial, &cfg.io.can) {
+        (Some(p), _) => devices.push(Box::new(SerialLink::new(p, cfg.io.baud, late_us))),
+        (None, Some(i)) => {
+            return Err(format!(
+                "io.can: {i}: the CAN link is not built yet in this binary (use io.serial)"
+            ))
+        }
+        (None, None) => {
+            return Err("io.serial: missing: no robot link configured (io.serial)".into())
+        }
+    }
+    let source =
+        match (&cfg.io.map_udp, &cfg.io.map_file) {
+            (Some(a), _) => MapSource::Udp(a.clone()),
+            (None, Some(f)) => MapSource::File(f.clone()),
+            (None, None) => return Err(
+                "io.map_udp: missing: no height-map feed configured (io.map_udp or io.map_file)"
+                    .into(),
+            ),
+        };
+    devices.push(Box::new(MapFeed::new(
+        source,
+        &cfg.io.map_layer,
+        "odom",
+        geo,
+        cfg.io.map_min_known,
+    )));
+    if let Some(p) = cfg.goal.position {
+        devices.push(Box::new(GoalSource::new(p, cfg.goal.id)));
+    }
+    open_all(&mut devices).map_err(|e| e.to_string())?;
+    crate::say(format_args!(
+        "model `{}` ({}), kernels {}; devices: {}",
+        policy.config().model_id_str(),
+        crate::provenance(&file),
+        policy.kernel_path().name(),
+        devices
+            .iter()
+            .map(|d| d.name().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
+    let rec = match &cfg.io.log {
+        Some(log) => {
+            let header = LogHeader {
+                map_cells: cells as u32,
+                record_len: record_len(cells) as u32,
+                weights_crc32: file.crc32,
+                kernels: policy.kernel_path().name().into(),
+                config_toml: text.clone(),
+            };
+            let sink = std::io::BufWriter::new(
+                std::fs::File::create(log)
+                    .map_err(|e| format!("io.log: {}: {e}", log.display()))?,
+            );
+            Some(
+                Recorder::start(sink, &header, 4096, Duration::from_millis(5))
+                    .map_err(|e| format!("io.log: {e}"))?,
+            )
+        }
+        None => None,
+    };
+    install_signals();
+    crate::say(format_args!(
+        "real-time settings: {}",
+        apply_realtime(&cfg.realtime)
+    ));
+    let hz = cfg.rates.loop_hz;
+    let mut ctl = Box::new(Controller::new(cfg.clone(), policy));
+    let opts = DriveOptions {
+        max_ticks: seconds.map_or(u64::MAX, |s| (s * hz).round() as u64),
+        operator: Operator {
+            enable: cfg.operator.enable,
+            estop: false,
+            reset: false,
+        },
+        stop: Some(&STOP),
+        status_every: (hz.round() as u64).max(1),
+    };
+    let mut prev: Option<(u64, u64)> = None;
+    let (stats, last) = drive(
+        &mut ctl,
+        &mut devices,
+        rec.as_ref(),
+        &opts,
+        |st: &Status<'_, '_, '_>| {
+            let rate = prev.map_or(0.0, |(t, k)| {
+                (st.ticks - k) as f64 / ((st.now_ns - t) as f64 * 1e-9).max(1e-9)
+            });
+            prev = Some((st.now_ns, st.ticks));
+            let [s, m, g] = st.controller.input_ages(st.now_ns);
+            let mut line = format!(
+            "status t {:.1} s mode {:?} reasons {:#04x} cmd ({:+.3}, {:+.3}, {:+.3}) | rate {:.1} Hz overruns {} missed {} | ages state {} map {} goal {} |",
+            st.now_ns as f64 * 1e-9,
+            st.out.mode,
+            st.out.reasons,
+            st.out.command[0],
+            st.out.command[1],
+            st.out.command[2],
+            rate,
+            st.stats.overruns,
+            st.stats.missed_deadlines,
+            age(s),
+            age(m),
+            age(g),
+        );
+            for d in st.devices {
+                let h = d.health(st.now_ns);
+                let c = h.link;
+                line.push_str(&format!(
+                " {}: {} ok {} crc {} framing {} decode {} gaps {} dup {} reordered {} late {} resync {} io_errors {} withheld {} |",
+                d.name(),
+                if h.open { "open" } else { "CLOSED" },
+                c.ok,
+                c.crc_errors,
+                c.framing_errors,
+                c.decode_errors,
+                c.gaps,
+                c.duplicates,
+                c.reordered,
+                c.late,
+                c.resyncs,
+                h.io_errors,
+                h.withheld
+            ));
+            }
+            let k = st.controller.counters();
+            line.push_str(&format!(
+                " rejected states {} maps {} goals {}",
+                k.rejected_states, k.rejected_maps, k.rejected_goals
+            ));
+            crate::say(format_args!("{line}"));
+        },
+    );
+    for d in devices.iter_mut() {
+        d.close();
+    }
+    let written = rec.map(|r| r.finish());
+    crate::say(format_args!(
+        "stopped after {} ticks ({} overruns, {} missed deadlines); last mode {:?}; {}",
+        stats.ticks,
+        stats.overruns,
+        stats.missed_deadlines,
+        last.map(|o| o.mode),
+        match written {
+            Some(Ok(n)) => format!("recorded {n} steps"),
+            Some(Err(e)) => format!("recorder: {e}"),
+            None => "no log".into(),
+        }
+    ));
+    Ok(())
+}

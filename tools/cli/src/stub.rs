@@ -1,0 +1,376 @@
+//! Robot-side stubs, separate processes speaking the real links:
+//!
+//! - `dreamflow stub robot --serial PATH`: a low-level-controller stub.
+//!   It speaks the Go2 link (`docs/robot-link.md`), moves the simulator's
+//!   robot by the commands it receives, and sends the robot state. When
+//!   the runtime's heartbeats cease for `--heartbeat-timeout` it stops the
+//!   robot by itself (mode LinkLost) until they return. With `--pose-to
+//!   ADDR` it also sends its pose (a `DFPS` datagram: magic, x, y, yaw as
+//!   `f32` LE) for `stub maps`, the way odometry feeds elevation mapping.
+//! - `dreamflow stub maps --udp ADDR`: streams the simulator's terrain
+//!   around the robot, as an elevation-mapping node sees it (occluded
+//!   scans fused into a robot-following grid_map), as height-map
+//!   datagrams (`docs/height-map-feed.md`), at `--rate` Hz.
+//!
+//! Both take a scenario (`--scenario` or `--file`) and a seed.
+
+use crate::sim;
+use clap::{Args, Subcommand};
+use dreamflow_control::rt::{monotonic_ns, sleep_until};
+use dreamflow_io::serial::{open_port, read_some, write_frame, ReadOutcome};
+use dreamflow_link::can::Direction;
+use dreamflow_link::endpoint::Endpoint;
+use dreamflow_link::heightmap::{encode_map, name_field, MapMeta};
+use dreamflow_link::msg::{Heartbeat, Message, RobotMode, RobotState};
+use dreamflow_link::serial::MAX_FRAME;
+use dreamflow_sim::episode::Episode;
+use dreamflow_sim::grid_map::ElevationMapper;
+use dreamflow_sim::{MapSpec, Pose, Sensor};
+use std::net::UdpSocket;
+use std::path::PathBuf;
+
+/// `dreamflow stub ...`.
+#[derive(Subcommand)]
+pub enum StubCommand {
+    /// A low-level-controller stub on the Go2 link, moving the simulated
+    /// robot.
+    Robot(RobotArgs),
+    /// A height-map stream of the simulated terrain around the robot.
+    Maps(MapsArgs),
+}
+
+/// The scenario of a stub.
+#[derive(Args, Clone)]
+pub struct ScenarioArgs {
+    /// Scenario name (hallway, maze-easy, maze-hard, training-<density>, pits-<density>).
+    #[arg(long, default_value = "maze-easy")]
+    pub scenario: String,
+    /// A scenario file (YAML + image) instead.
+    #[arg(long, conflicts_with = "scenario")]
+    pub file: Option<PathBuf>,
+    /// Seed of the scenario and of the simulator's noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Seconds to run (default: until killed).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+}
+
+/// `dreamflow stub robot`.
+#[derive(Args)]
+pub struct RobotArgs {
+    /// Serial device of the link.
+    #[arg(long)]
+    pub serial: Option<String>,
+    /// CAN interface of the link (not built yet).
+    #[arg(long, conflicts_with = "serial")]
+    pub can: Option<String>,
+    /// Baud rate.
+    #[arg(long, default_value_t = 921_600)]
+    pub baud: u32,
+    /// Stop the robot when no heartbeat came for this long (s).
+    #[arg(long, default_value_t = 0.2)]
+    pub heartbeat_timeout: f64,
+    /// Send the pose to `stub maps` at this UDP address.
+    #[arg(long)]
+    pub pose_to: Option<String>,
+    /// State rate (Hz).
+    #[arg(long, default_value_t = 50.0)]
+    pub rate: f64,
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+}
+
+/// `dreamflow stub maps`.
+#[derive(Args)]
+pub struct MapsArgs {
+    /// Where to send the datagrams.
+    #[arg(long)]
+    pub udp: String,
+    /// Receive the robot's pose from `stub robot --pose-to` here (default:
+    /// the scenario's start, fixed).
+    #[arg(long)]
+    pub pose_from: Option<String>,
+    /// Maps per second.
+    #[arg(long, default_value_t = 10.0)]
+    pub rate: f64,
+    /// Cells per side of the square map (0.1 m cells).
+    #[arg(long, default_value_t = 60)]
+    pub size: u16,
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+}
+
+/// Runs a stub.
+pub fn run(cmd: StubCommand) -> Result<(), String> {
+    match cmd {
+        StubCommand::Robot(a) => robot(&a),
+        StubCommand::Maps(a) => maps(&a),
+    }
+}
+
+fn load(a: &ScenarioArgs) -> Result<Episode, String> {
+    let (scenario, config) = sim::load_scenario(&a.file, &a.scenario, a.seed, &Default::default())?;
+    crate::say(format_args!(
+        "scenario `{}`: start ({:.2}, {:.2}, yaw {:.2}), goal ({:.2}, {:.2})",
+        scenario.name,
+        scenario.start.x,
+        scenario.start.y,
+        scenario.start.yaw,
+        scenario.goal[0],
+        scenario.goal[1]
+    ));
+    Ok(Episode::new(scenario, a.seed, &config))
+}
+
+fn ticks(seconds: Option<f64>, hz: f64) -> u64 {
+    seconds.map_or(u64::MAX, |s| (s * hz).round() as u64)
+}
+
+fn robot(a: &RobotArgs) -> Result<(), String> {
+    let Some(path) = a.serial.as_deref() else {
+        return Err(match &a.can {
+            Some(i) => format!("{i}: the CAN link is not built yet (use --serial)"),
+            None => "--serial PATH is required".into(),
+        });
+    };
+    let mut port = Some(open_port(path, a.baud).map_err(|e| e.to_string())?);
+    let pose_sock = match &a.pose_to {
+        Some(addr) => {
+            let s = UdpSocket::bind("127.0.0.1:0").map_err(|e| format!("pose socket: {e}"))?;
+            s.connect(addr.as_str())
+                .map_err(|e| format!("{addr}: {e}"))?;
+            s.set_nonblocking(true).map_err(|e| e.to_string())?;
+            Some(s)
+        }
+        None => None,
+    };
+    let mut ep = Endpoint::new(Direction::ToRuntime, 0);
+    let mut episode = load(&a.scenario)?;
+    let period = (1e9 / a.rate) as u64;
+    let dt = (1.0 / a.rate) as f32;
+    let timeout = (a.heartbeat_timeout * 1e9) as u64;
+    let mut mode = RobotMode::Stand;
+    let (mut requested, mut estop) = (RobotMode::Stand, false);
+    let (mut last_hb, mut last_cmd_ns) = (None::<u64>, 0u64);
+    let mut cmd = [0f32; 3];
+    let mut buf = [0u8; 4096];
+    let mut frame = [0u8; MAX_FRAME + 1];
+    let mut ended = false;
+    let mut deadline = monotonic_ns() + period;
+    crate::say(format_args!(
+        "stub robot on {path}: {} Hz, heartbeat timeout {} s",
+        a.rate, a.heartbeat_timeout
+    ));
+    for tick in 0..ticks(a.scenario.seconds, a.rate) {
+        sleep_until(deadline);
+        deadline += period;
+        let now = monotonic_ns();
+        if port.is_none() && tick % (a.rate as u64).max(1) == 0 {
+            port = open_port(path, a.baud).ok();
+        }
+        while let Some(p) = port.as_mut() {
+            match read_some(p.as_mut(), &mut buf) {
+                ReadOutcome::Bytes(n) => ep.on_bytes(&buf[..n], now / 1000, |_, m| match m {
+                    Message::Command(c) => {
+                        cmd = c.velocity;
+                        last_cmd_ns = now;
+                    }
+                    Message::Heartbeat(_) => last_hb = Some(now),
+                    Message::Mode(m) => {
+                        requested = m.mode;
+                        estop = m.estop;
+                    }
+                    Message::State(_) => {}
+                }),
+                ReadOutcome::Empty => break,
+                ReadOutcome::Failed => port = None,
+            }
+        }
+        let hb_fresh = last_hb.is_some_and(|t| now - t <= timeout);
+        let next = if estop {
+            RobotMode::EStop
+        } else if mode == RobotMode::EStop {
+            // Released: back to standing only on a Stand request.
+            if requested == RobotMode::Stand {
+                RobotMode::Stand
+            } else {
+                RobotMode::EStop
+            }
+        } else if !hb_fresh {
+            if last_hb.is_some() {
+                RobotMode::LinkLost
+            } else {
+                RobotMode::Stand
+            }
+        } else {
+            requested
+        };
+        if next != mode {
+            crate::say(format_args!(
+                "stub robot: mode {mode:?} -> {next:?}{}",
+                if next == RobotMode::LinkLost {
+                    " (heartbeats ceased: robot stopped)"
+                } else {
+                    ""
+                }
+            ));
+            mode = next;
+        }
+        let moving = mode == RobotMode::Walk && now - last_cmd_ns <= timeout;
+        let applied = if moving { cmd } else { [0.0; 3] };
+        if !ended {
+            if let Some(rec) = episode.step(applied, dt) {
+                ended = true;
+                crate::say(format_args!(
+                    "stub robot: episode ended: {} in {:.2} s, path {:.2} m, {} collisions",
+                    if rec.success { "success" } else { "failure" },
+                    rec.time_s,
+                    rec.path,
+                    rec.collisions
+                ));
+            }
+        }
+        let r = &episode.robot;
+        let state = RobotState {
+            orientation: RobotState::orientation_from_yaw(r.pose.yaw),
+            gyro: [0.0, 0.0, if ended { 0.0 } else { r.vel[2] }],
+            position: [r.pose.x, r.pose.y, 0.3],
+            lin_vel: if ended {
+                [0.0; 3]
+            } else {
+                [r.vel[0], r.vel[1], 0.0]
+            },
+            mode,
+            flags: (u8::from(mode == RobotMode::EStop) * RobotState::FLAG_ESTOP)
+                | (u8::from(mode == RobotMode::LinkLost) * RobotState::FLAG_LINK_LOST),
+            ..Default::default()
+        };
+        if let Some(p) = port.as_mut() {
+            let n = ep.frame(&Message::State(state), now / 1000, &mut frame);
+            let _ = write_frame(p.as_mut(), &frame[..n]);
+            let hb = Message::Heartbeat(Heartbeat {
+                mode: mode as u8,
+                ack_seq: ep.last_rx_seq,
+            });
+            let n = ep.frame(&hb, now / 1000, &mut frame);
+            let _ = write_frame(p.as_mut(), &frame[..n]);
+        }
+        if let Some(s) = &pose_sock {
+            let mut d = [0u8; 16];
+            d[..4].copy_from_slice(b"DFPS");
+            for (k, v) in [r.pose.x, r.pose.y, r.pose.yaw].iter().enumerate() {
+                d[4 + 4 * k..8 + 4 * k].copy_from_slice(&v.to_le_bytes());
+            }
+            let _ = s.send(&d);
+        }
+        if tick % (a.rate as u64).max(1) == 0 {
+            let c = ep.counters;
+            crate::say(format_args!(
+                "stub robot t {:.1} s: mode {mode:?} pos ({:+.2}, {:+.2}) yaw {:+.2} cmd ({:+.3}, {:+.3}, {:+.3}) | rx ok {} crc {} framing {} decode {} gaps {} dup {} reordered {} late {} resync {}",
+                tick as f64 / a.rate,
+                r.pose.x,
+                r.pose.y,
+                r.pose.yaw,
+                applied[0],
+                applied[1],
+                applied[2],
+                c.ok,
+                c.crc_errors,
+                c.framing_errors,
+                c.decode_errors,
+                c.gaps,
+                c.duplicates,
+                c.reordered,
+                c.late,
+                c.resyncs
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn maps(a: &MapsArgs) -> Result<(), String> {
+    let episode = load(&a.scenario)?;
+    let world = &episode.scenario.world;
+    let sock = UdpSocket::bind("127.0.0.1:0").map_err(|e| format!("map socket: {e}"))?;
+    sock.connect(a.udp.as_str())
+        .map_err(|e| format!("{}: {e}", a.udp))?;
+    let pose_in = match &a.pose_from {
+        Some(addr) => {
+            let s = UdpSocket::bind(addr.as_str()).map_err(|e| format!("{addr}: {e}"))?;
+            s.set_nonblocking(true).map_err(|e| e.to_string())?;
+            Some(s)
+        }
+        None => None,
+    };
+    let mut pose: Pose = episode.robot.pose;
+    let res = 0.1f32;
+    let mut mapper = ElevationMapper::new(world, [a.size as usize; 2], res, &pose, a.scenario.seed);
+    let spec = MapSpec {
+        rows: 40,
+        cols: 40,
+        resolution: res,
+        center: [1.0, 0.0],
+    };
+    let mut sensor = Sensor::new(a.scenario.seed ^ 0x3A95);
+    let mut local = vec![0f32; spec.rows * spec.cols];
+    let period = (1e9 / a.rate) as u64;
+    let mut deadline = monotonic_ns() + period;
+    let frame_id = name_field("odom").expect("short");
+    crate::say(format_args!(
+        "stub maps to {}: {} x {} cells at {res} m, {} Hz",
+        a.udp, a.size, a.size, a.rate
+    ));
+    let mut sent = 0u64;
+    for seq in 0..ticks(a.scenario.seconds, a.rate) {
+        sleep_until(deadline);
+        deadline += period;
+        if let Some(s) = &pose_in {
+            let mut d = [0u8; 64];
+            while let Ok(n) = s.recv(&mut d) {
+                if n == 16 && &d[..4] == b"DFPS" {
+                    let f = |k: usize| {
+                        f32::from_le_bytes(d[4 + 4 * k..8 + 4 * k].try_into().expect("4"))
+                    };
+                    if f(0).is_finite() && f(1).is_finite() && f(2).is_finite() {
+                        pose = Pose {
+                            x: f(0),
+                            y: f(1),
+                            yaw: f(2),
+                        };
+                    }
+                }
+            }
+        }
+        sensor.scan(world, &pose, &spec, true, &mut local);
+        mapper.update(world, &pose, &spec, &local);
+        let m = &mapper.map;
+        let meta = MapMeta {
+            seq: seq as u32,
+            stamp_ns: monotonic_ns(),
+            resolution: m.resolution,
+            size: [m.size[0] as u16, m.size[1] as u16],
+            position: m.position,
+            start_index: [m.start_index[0] as u16, m.start_index[1] as u16],
+            frame_id,
+            layer_count: 1,
+        };
+        encode_map(&meta, &[("elevation", &m.data)], |d| {
+            if sock.send(d).is_ok() {
+                sent += 1;
+            }
+        });
+        if seq % (a.rate as u64).max(1) == 0 {
+            let known = m.data.iter().filter(|v| v.is_finite()).count();
+            crate::say(format_args!(
+                "stub maps t {:.1} s: map {seq} at ({:+.2}, {:+.2}), {known} of {} cells known, {sent} datagrams sent",
+                seq as f64 / a.rate,
+                m.position[0],
+                m.position[1],
+                m.data.len()
+            ));
+        }
+    }
+    Ok(())
+}
