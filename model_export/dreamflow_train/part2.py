@@ -113,6 +113,10 @@ class Part2:
                     argv = ["convert", str(ck), "--base", str(d / "base.pt"), "--config", str(EXPORT_DIR / CONFIGS[m])]
                     argv += ["--key-map", str(EXPORT_DIR / "configs/rsl_rl_policy_keymap.toml"), "--out", str(f)]
                     argv += ["--dtype", dtype, "--report", str(d / f"convert-report-{dtype}.json")]
+                    if dtype == "int8":
+                        # the deployment int8 profile: the CFM, whose error K = 10 steps compound,
+                        # stays f16 (docs/training.md, "int8")
+                        argv += ["--layer-dtype", "cfm=f16"]
                     if export_cli.main(argv) != 0:
                         raise RuntimeError(f"dreamflow-export convert {m} {dtype} failed")
                     out[dtype] = f.name
