@@ -87,6 +87,10 @@ pub struct Timeouts {
     pub state_s: f64,
     /// Goal.
     pub goal_s: f64,
+    /// How far a message's stamp may lie after the loop's clock at
+    /// receipt (clock granularity between a device and the step); beyond
+    /// it the message is rejected.
+    pub future_tolerance_s: f64,
 }
 
 impl Default for Timeouts {
@@ -95,6 +99,7 @@ impl Default for Timeouts {
             map_s: 0.5,
             state_s: 0.1,
             goal_s: 5.0,
+            future_tolerance_s: 0.005,
         }
     }
 }
@@ -295,6 +300,13 @@ impl Config {
             if !(v.is_finite() && v > 0.0) {
                 return Err(err(k, format!("must be finite and > 0, got {v}")));
             }
+        }
+        let tol = t.future_tolerance_s;
+        if !(tol.is_finite() && (0.0..=0.1).contains(&tol)) {
+            return Err(err(
+                "timeouts.future_tolerance_s",
+                format!("must be in [0, 0.1], got {tol}"),
+            ));
         }
         if !(self.io.late_ms.is_finite() && self.io.late_ms >= 0.0) {
             return Err(err("io.late_ms", "must be finite and >= 0"));

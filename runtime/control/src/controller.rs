@@ -26,6 +26,12 @@ pub struct Counters {
     pub policy_ticks: u64,
     /// Policy faults (non-finite observation or output).
     pub policy_faults: u64,
+    /// Messages (any input) stamped later than the loop's clock at
+    /// receipt by more than `timeouts.future_tolerance_s`: rejected.
+    pub future_stamps: u64,
+    /// Messages (any input) whose stamp is already older than the input's
+    /// timeout at receipt: rejected.
+    pub old_stamps: u64,
 }
 
 /// What one step decided.
@@ -58,6 +64,7 @@ pub struct Controller<'w> {
     wd_state: Watchdog,
     wd_goal: Watchdog,
     wd_map: Watchdog,
+    future_tol_ns: u64,
     have_goal: bool,
     reached_goal: Option<u32>,
     command: [f32; 3],
@@ -80,6 +87,7 @@ impl<'w> Controller<'w> {
             wd_state: Watchdog::new(ns(t.state_s)),
             wd_goal: Watchdog::new(ns(t.goal_s)),
             wd_map: Watchdog::new(ns(t.map_s)),
+            future_tol_ns: ns(t.future_tolerance_s),
             cfg,
             policy,
             mode: Mode::Idle,
@@ -152,36 +160,55 @@ impl<'w> Controller<'w> {
         finite && speed <= self.cfg.limits.state_speed_max && (0.5..=1.5).contains(&g)
     }
 
+    /// The time a message received at `now_ns` with stamp `stamp_ns`
+    /// counts from, or `None` (counted) when the stamp is implausible:
+    /// later than `now_ns` by more than the future tolerance, or already
+    /// older than the input's timeout. The time is `min(stamp, now)`: a
+    /// stamp can make a message older, never fresher, than its receipt on
+    /// the loop's own clock.
+    fn stamp_time(&mut self, now_ns: u64, stamp_ns: u64, timeout_ns: u64) -> Option<u64> {
+        if stamp_ns > now_ns.saturating_add(self.future_tol_ns) {
+            self.counters.future_stamps += 1;
+            return None;
+        }
+        if now_ns.saturating_sub(stamp_ns) > timeout_ns {
+            self.counters.old_stamps += 1;
+            return None;
+        }
+        Some(stamp_ns.min(now_ns))
+    }
+
     /// One step at time `now_ns` (the loop's clock) with what arrived.
     pub fn step(&mut self, now_ns: u64, inputs: &StepInputs) -> StepOutput {
         if let Some(s) = &inputs.state {
-            if self.accept_state(s) {
-                self.state = *s;
-                self.wd_state.feed(s.stamp_ns);
-            } else {
+            if !self.accept_state(s) {
                 self.counters.rejected_states += 1;
+            } else if let Some(t) = self.stamp_time(now_ns, s.stamp_ns, self.wd_state.timeout_ns())
+            {
+                self.state = *s;
+                self.wd_state.feed(t);
             }
         }
         if let Some(g) = &inputs.goal {
-            if g.position.iter().all(|v| v.is_finite()) {
+            if !g.position.iter().all(|v| v.is_finite()) {
+                self.counters.rejected_goals += 1;
+            } else if let Some(t) = self.stamp_time(now_ns, g.stamp_ns, self.wd_goal.timeout_ns()) {
                 self.goal = *g;
                 self.have_goal = true;
-                self.wd_goal.feed(g.stamp_ns);
-            } else {
-                self.counters.rejected_goals += 1;
+                self.wd_goal.feed(t);
             }
         }
         if let Some(m) = &inputs.map {
             let cells = self.policy.config().map.cells();
             let ok = m.len as usize == cells
                 && m.cells[..cells].iter().all(|v| v.is_nan() || v.is_finite());
-            if ok {
+            if !ok {
+                self.counters.rejected_maps += 1;
+            } else if let Some(t) = self.stamp_time(now_ns, m.stamp_ns, self.wd_map.timeout_ns()) {
                 self.map.stamp_ns = m.stamp_ns;
                 self.map.len = m.len;
                 self.map.cells[..cells].copy_from_slice(&m.cells[..cells]);
-                self.wd_map.feed(m.stamp_ns);
-            } else {
-                self.counters.rejected_maps += 1;
+                self.wd_map.feed(t);
             }
         }
         let op = inputs.operator;

@@ -18,7 +18,15 @@ impl Watchdog {
         }
     }
 
-    /// Records an accepted message received at `stamp_ns`.
+    /// The timeout (ns).
+    pub fn timeout_ns(&self) -> u64 {
+        self.timeout_ns
+    }
+
+    /// Records an accepted message that counts from `stamp_ns` on the
+    /// loop's clock (the controller passes `min(stamp, receipt)`, never a
+    /// time later than the receipt). An older time than the newest seen
+    /// does not move it back.
     pub fn feed(&mut self, stamp_ns: u64) {
         self.last_ns = Some(self.last_ns.map_or(stamp_ns, |l| l.max(stamp_ns)));
     }

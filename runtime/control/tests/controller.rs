@@ -249,3 +249,80 @@ fn policy_runs_every_nth_tick() {
         [true, false, false, true, false, false, true, false, false]
     );
 }
+
+/// Steps until the command is zero after `from`; returns the ticks taken.
+fn ticks_to_zero(ctl: &mut dreamflow_control::controller::Controller<'_>, w: &mut World) -> u64 {
+    for n in 1..=1000u64 {
+        let out = w.step(ctl);
+        if out.mode != Mode::Active && out.command == [0.0; 3] {
+            return n;
+        }
+    }
+    panic!("never stopped");
+}
+
+#[test]
+fn a_future_stamp_is_rejected_and_never_extends_freshness() {
+    // The finding of issue 12: one robot state stamped an hour ahead kept
+    // the loop Active for that hour after the states stopped.
+    let buf = greedy_fixture();
+    let file = WeightFile::parse(buf.bytes()).unwrap();
+    let c = cfg();
+    let mut ctl = controller(&file, c.clone());
+    let mut w = World::new(24);
+    for _ in 0..40 {
+        w.step(&mut ctl);
+    }
+    assert_eq!(ctl.mode(), Mode::Active);
+    let mut inputs = w.inputs();
+    inputs.state.as_mut().unwrap().stamp_ns = w.t_ns + 3_600_000_000_000;
+    let out = ctl.step(w.t_ns, &inputs);
+    w.advance(out.command);
+    assert_eq!(ctl.counters().future_stamps, 1);
+    w.send_state = false;
+    let n = ticks_to_zero(&mut ctl, &mut w);
+    // Stale after state_s (5 ticks), then the ramp; the bound in ticks.
+    let bound = ((c.timeouts.state_s + c.stop_time_bound_s()) * 50.0).ceil() as u64 + 2;
+    assert!(n <= bound, "{n} ticks > {bound}");
+    println!("future stamp: zero command {n} ticks after the last state (bound {bound})");
+    assert!(w.step(&mut ctl).reasons & reason::STATE_STALE != 0);
+}
+
+#[test]
+fn old_stamps_are_rejected_and_a_stamp_never_makes_a_message_fresher() {
+    let buf = greedy_fixture();
+    let file = WeightFile::parse(buf.bytes()).unwrap();
+    let c = cfg();
+    let mut ctl = controller(&file, c.clone());
+    let mut w = World::new(24);
+    for _ in 0..40 {
+        w.step(&mut ctl);
+    }
+    // A state stamped older than its timeout: rejected; within the
+    // tolerance ahead: accepted but it counts from the receipt.
+    let mut inputs = w.inputs();
+    inputs.state.as_mut().unwrap().stamp_ns = w.t_ns - 200_000_000;
+    inputs.map.as_mut().unwrap().stamp_ns = w.t_ns + 4_000_000;
+    let out = ctl.step(w.t_ns, &inputs);
+    w.advance(out.command);
+    let k = ctl.counters();
+    assert_eq!((k.old_stamps, k.future_stamps), (1, 0));
+    assert_eq!(ctl.input_ages(w.t_ns)[1], Some(PERIOD_NS));
+    // A map re-delivered with its old stamp ages from that stamp.
+    let t0 = w.t_ns;
+    let mut n = 0;
+    while ctl.mode() == Mode::Active {
+        let mut inputs = w.inputs();
+        inputs.map.as_mut().unwrap().stamp_ns = t0;
+        let out = ctl.step(w.t_ns, &inputs);
+        w.advance(out.command);
+        n += 1;
+        assert!(n < 100);
+    }
+    assert!(
+        (w.t_ns - t0) as f64 <= c.timeouts.map_s * 1e9 + 2.0 * PERIOD_NS as f64,
+        "a re-delivered map kept the loop active for {} ns",
+        w.t_ns - t0
+    );
+    assert!(ctl.counters().old_stamps >= 2);
+}
