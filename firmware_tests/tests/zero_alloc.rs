@@ -88,8 +88,10 @@ fn ten_thousand_loop_steps_with_recorder_allocate_nothing() {
             id: 1,
             ..Default::default()
         }),
+        // Flat known ground: an all-unknown map counts as stale.
         map: Some(HeightMap {
             len: cells as u16,
+            cells: [0.0; dreamflow_core::capacity::MAX_MAP_CELLS],
             ..Default::default()
         }),
         operator: Operator {

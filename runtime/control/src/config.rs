@@ -61,6 +61,10 @@ pub struct Limits {
     /// Largest plausible |body velocity| in a robot state (m/s); beyond it
     /// the state is rejected.
     pub state_speed_max: f32,
+    /// Fewest known (non-NaN) cells, as a share of the grid, for a height
+    /// map to count as fresh; a sparser map (and any all-unknown map)
+    /// counts as a stale map.
+    pub map_min_known: f32,
 }
 
 impl Default for Limits {
@@ -73,6 +77,7 @@ impl Default for Limits {
             ang_acc_max: 4.0,
             goal_tolerance: 0.4,
             state_speed_max: 5.0,
+            map_min_known: 0.1,
         }
     }
 }
@@ -290,6 +295,13 @@ impl Config {
             if !(v.is_finite() && v > 0.0) {
                 return Err(err(k, format!("must be finite and > 0, got {v}")));
             }
+        }
+        let mk = l.map_min_known;
+        if !(mk.is_finite() && (0.01..=1.0).contains(&mk)) {
+            return Err(err(
+                "limits.map_min_known",
+                format!("must be in [0.01, 1], got {mk}"),
+            ));
         }
         let t = &self.timeouts;
         for (k, v) in [

@@ -32,6 +32,10 @@ pub struct Counters {
     /// Messages (any input) whose stamp is already older than the input's
     /// timeout at receipt: rejected.
     pub old_stamps: u64,
+    /// Height maps with fewer known cells than `limits.map_min_known` of
+    /// the grid (an all-unknown map among them): not stored, and the map
+    /// counts as stale until a map with enough known cells arrives.
+    pub sparse_maps: u64,
 }
 
 /// What one step decided.
@@ -65,6 +69,7 @@ pub struct Controller<'w> {
     wd_goal: Watchdog,
     wd_map: Watchdog,
     future_tol_ns: u64,
+    map_sparse: bool,
     have_goal: bool,
     reached_goal: Option<u32>,
     command: [f32; 3],
@@ -88,6 +93,7 @@ impl<'w> Controller<'w> {
             wd_goal: Watchdog::new(ns(t.goal_s)),
             wd_map: Watchdog::new(ns(t.map_s)),
             future_tol_ns: ns(t.future_tolerance_s),
+            map_sparse: false,
             cfg,
             policy,
             mode: Mode::Idle,
@@ -205,15 +211,25 @@ impl<'w> Controller<'w> {
             if !ok {
                 self.counters.rejected_maps += 1;
             } else if let Some(t) = self.stamp_time(now_ns, m.stamp_ns, self.wd_map.timeout_ns()) {
-                self.map.stamp_ns = m.stamp_ns;
-                self.map.len = m.len;
-                self.map.cells[..cells].copy_from_slice(&m.cells[..cells]);
-                self.wd_map.feed(t);
+                let known = m.cells[..cells].iter().filter(|v| !v.is_nan()).count();
+                // At least one known cell, and at least the configured
+                // share: an all-unknown map is stale whatever the share.
+                let min = (self.cfg.limits.map_min_known as f64 * cells as f64).ceil() as usize;
+                if known == 0 || known < min {
+                    self.counters.sparse_maps += 1;
+                    self.map_sparse = true;
+                } else {
+                    self.map_sparse = false;
+                    self.map.stamp_ns = m.stamp_ns;
+                    self.map.len = m.len;
+                    self.map.cells[..cells].copy_from_slice(&m.cells[..cells]);
+                    self.wd_map.feed(t);
+                }
             }
         }
         let op = inputs.operator;
         let mut reasons = 0u16;
-        if self.wd_map.is_stale(now_ns) {
+        if self.map_sparse || self.wd_map.is_stale(now_ns) {
             reasons |= reason::MAP_STALE;
         }
         if self.wd_state.is_stale(now_ns) {

@@ -326,3 +326,70 @@ fn old_stamps_are_rejected_and_a_stamp_never_makes_a_message_fresher() {
     );
     assert!(ctl.counters().old_stamps >= 2);
 }
+
+#[test]
+fn all_unknown_and_sparse_maps_count_as_stale() {
+    // The finding of issue 12: an all-NaN height map kept the loop Active
+    // at full speed.
+    let buf = greedy_fixture();
+    let file = WeightFile::parse(buf.bytes()).unwrap();
+    let c = cfg();
+    assert_eq!(c.limits.map_min_known, 0.1);
+    let mut ctl = controller(&file, c.clone());
+    let mut w = World::new(24);
+    for _ in 0..40 {
+        w.step(&mut ctl);
+    }
+    assert_eq!(ctl.mode(), Mode::Active);
+    // 24 cells, 10 %: fewer than 3 known cells is too sparse.
+    for (known, stale) in [(0usize, true), (2, true), (3, false)] {
+        let bound = (c.stop_time_bound_s() * 50.0).ceil() as u64 + 2;
+        let mut n = 0u64;
+        loop {
+            let mut inputs = w.inputs();
+            let m = inputs.map.as_mut().unwrap();
+            for (i, v) in m.cells[..24].iter_mut().enumerate() {
+                if i >= known {
+                    *v = f32::NAN;
+                } else {
+                    *v = 0.0;
+                }
+            }
+            let out = ctl.step(w.t_ns, &inputs);
+            w.advance(out.command);
+            n += 1;
+            if !stale {
+                assert!(out.reasons & reason::MAP_STALE == 0);
+                if n > 5 {
+                    break;
+                }
+                continue;
+            }
+            assert!(out.reasons & reason::MAP_STALE != 0, "{known} known");
+            assert_ne!(out.mode, Mode::Active);
+            if out.command == [0.0; 3] {
+                println!("{known} known cells: zero command after {n} ticks (bound {bound})");
+                assert!(n <= bound, "{n} > {bound}");
+                break;
+            }
+            assert!(n <= bound, "{n} > {bound}");
+        }
+        // A good map again: the loop recovers.
+        for _ in 0..5 {
+            w.step(&mut ctl);
+        }
+        assert_eq!(ctl.mode(), Mode::Active, "recovers after {known}");
+    }
+    // Counted once per sparse map delivered.
+    assert!(ctl.counters().sparse_maps >= 2);
+}
+
+#[test]
+fn map_min_known_range_is_checked() {
+    for bad in ["0.0", "1.5", "nan"] {
+        let e = Config::from_toml(&format!("[limits]\nmap_min_known = {bad}\n")).unwrap_err();
+        assert_eq!(e.key, "limits.map_min_known");
+        assert!(e.message.contains("[0.01, 1]"), "{e}");
+    }
+    Config::from_toml("[limits]\nmap_min_known = 1.0\n").unwrap();
+}
