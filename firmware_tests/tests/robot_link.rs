@@ -688,6 +688,7 @@ fn bad_configurations_and_devices_are_one_line_and_a_failure() {
         (format!("[io]\nweights = {w:?}\n"), "io.serial"),
         (format!("[io]\nweights = {w:?}\nserial = \"/dev/no-such-tty\"\nmap_udp = \"127.0.0.1:0\"\n"), "/dev/no-such-tty"),
         (format!("[io]\nweights = {w:?}\nserial = \"/dev/no-such-tty\"\nmap_udp = \"not an address\"\n"), "/dev/no-such-tty"),
+        (format!("[io]\nweights = {w:?}\ncan = \"dfnocan9\"\nmap_udp = \"127.0.0.1:0\"\n"), "dfnocan9"),
     ] {
         let cfg = dir.join("c.toml");
         std::fs::write(&cfg, &toml).unwrap();
@@ -697,5 +698,15 @@ fn bad_configurations_and_devices_are_one_line_and_a_failure() {
         assert_eq!(err.lines().count(), 1, "{err}");
         assert!(err.contains(needle), "{toml}: {err}");
     }
+    // The stub robot on a CAN interface that does not exist: one line
+    // naming it.
+    let out = Command::new(bin())
+        .args(["stub", "robot", "--can", "dfnocan9", "--seconds", "1"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("dfnocan9"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

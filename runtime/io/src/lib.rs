@@ -4,6 +4,10 @@
 //!
 //! - [`serial`]: the Go2 link over a serial line (`serialport`), with the
 //!   protocol of `dreamflow-link` (`docs/robot-link.md`);
+//! - [`can`]: the same link over classic CAN, on a [`can::CanBus`]: the
+//!   in-process bus or SocketCAN (feature `socketcan`, Linux);
+//! - [`robot_side`]: the robot's side of the link (mode machine, stopping
+//!   by itself when heartbeats cease) for the stub robot and the tests;
 //! - [`maps`]: the height-map feed (UDP datagrams or a file, grid_map
 //!   layout) and its adapter into the weight file's robot-centric grid
 //!   (`docs/height-map-feed.md`);
@@ -12,7 +16,9 @@
 //! Every device opens with an error naming it, and at run time counts
 //! what goes wrong instead of failing.
 
+pub mod can;
 pub mod maps;
+pub mod robot_side;
 pub mod serial;
 
 use dreamflow_control::controller::StepOutput;

@@ -16,6 +16,9 @@ use serialport::SerialPort;
 use std::io::{ErrorKind, Write};
 use std::time::Duration;
 
+/// An open serial device.
+pub type Port = Box<dyn SerialPort>;
+
 /// Opens a serial device raw (8N1, no flow control) with reads and writes
 /// that never wait.
 pub fn open_port(path: &str, baud: u32) -> Result<Box<dyn SerialPort>, IoError> {
@@ -112,6 +115,23 @@ pub fn mode_request(mode: Mode, estop: bool) -> ModeRequest {
     }
 }
 
+/// What the runtime takes from one accepted robot packet: the newest
+/// state, and the robot's mode (from the state or its heartbeat).
+pub fn take_robot_packet(
+    m: &Message,
+    newest: &mut Option<msg::RobotState>,
+    mode: &mut Option<RobotMode>,
+) {
+    match m {
+        Message::State(s) => {
+            *newest = Some(*s);
+            *mode = Some(s.mode);
+        }
+        Message::Heartbeat(h) => *mode = RobotMode::from_u8(h.mode).or(*mode),
+        _ => {}
+    }
+}
+
 /// The three packets the runtime sends every tick.
 pub fn tick_messages(out: &StepOutput, estop: bool, ack_seq: u32) -> [Message; 3] {
     [
@@ -203,17 +223,9 @@ impl RobotIo for SerialLink {
             match read_some(port.as_mut(), &mut self.buf[..]) {
                 ReadOutcome::Bytes(n) => {
                     let mut mode = None;
-                    self.ep
-                        .on_bytes(&self.buf[..n], now_ns / 1000, |_, m| match m {
-                            Message::State(s) => {
-                                newest = Some(s);
-                                mode = Some(s.mode);
-                            }
-                            Message::Heartbeat(h) => {
-                                mode = RobotMode::from_u8(h.mode).or(mode);
-                            }
-                            _ => {}
-                        });
+                    self.ep.on_bytes(&self.buf[..n], now_ns / 1000, |_, m| {
+                        take_robot_packet(&m, &mut newest, &mut mode)
+                    });
                     if let Some(m) = mode {
                         self.robot_mode = m;
                     }

@@ -16,6 +16,7 @@ use dreamflow_control::recorder::{record_len, LogHeader, Recorder};
 use dreamflow_control::robot::{drive, open_all, DriveOptions, RobotIo, Status};
 use dreamflow_control::rt::apply_realtime;
 use dreamflow_core::{Policy, WeightFile};
+use dreamflow_io::can::CanLink;
 use dreamflow_io::maps::{MapFeed, MapSource};
 use dreamflow_io::serial::SerialLink;
 use dreamflow_io::GoalSource;
@@ -65,13 +66,9 @@ pub fn run(config: &Path, seconds: Option<f64>) -> Result<(), String> {
     let late_us = (cfg.io.late_ms * 1000.0) as u64;
     match (&cfg.io.serial, &cfg.io.can) {
         (Some(p), _) => devices.push(Box::new(SerialLink::new(p, cfg.io.baud, late_us))),
-        (None, Some(i)) => {
-            return Err(format!(
-                "io.can: {i}: the CAN link is not built yet in this binary (use io.serial)"
-            ))
-        }
+        (None, Some(i)) => devices.push(Box::new(CanLink::socketcan(i, late_us))),
         (None, None) => {
-            return Err("io.serial: missing: no robot link configured (io.serial)".into())
+            return Err("io.serial: missing: no robot link configured (io.serial or io.can)".into())
         }
     }
     let source =

@@ -1,6 +1,6 @@
 //! Robot-side stubs, separate processes speaking the real links:
 //!
-//! - `dreamflow stub robot --serial PATH`: a low-level-controller stub.
+//! - `dreamflow stub robot --serial PATH | --can IFACE`: a low-level-controller stub.
 //!   It speaks the Go2 link (`docs/robot-link.md`), moves the simulator's
 //!   robot by the commands it receives, and sends the robot state. When
 //!   the runtime's heartbeats cease for `--heartbeat-timeout` it stops the
@@ -17,11 +17,11 @@
 use crate::sim;
 use clap::{Args, Subcommand};
 use dreamflow_control::rt::{monotonic_ns, sleep_until};
-use dreamflow_io::serial::{open_port, read_some, write_frame, ReadOutcome};
-use dreamflow_link::can::Direction;
-use dreamflow_link::endpoint::Endpoint;
+use dreamflow_io::can::{open_socketcan, CanBus, CanRx, CanTx};
+use dreamflow_io::robot_side::RobotSide;
+use dreamflow_io::serial::{open_port, read_some, write_frame, Port, ReadOutcome};
 use dreamflow_link::heightmap::{encode_map, name_field, MapMeta};
-use dreamflow_link::msg::{Heartbeat, Message, RobotMode, RobotState};
+use dreamflow_link::msg::{Message, RobotMode, RobotState};
 use dreamflow_link::serial::MAX_FRAME;
 use dreamflow_sim::episode::Episode;
 use dreamflow_sim::grid_map::ElevationMapper;
@@ -62,7 +62,7 @@ pub struct RobotArgs {
     /// Serial device of the link.
     #[arg(long)]
     pub serial: Option<String>,
-    /// CAN interface of the link (not built yet).
+    /// CAN interface of the link (SocketCAN: `can0`, `vcan0`).
     #[arg(long, conflicts_with = "serial")]
     pub can: Option<String>,
     /// Baud rate.
@@ -127,14 +127,90 @@ fn ticks(seconds: Option<f64>, hz: f64) -> u64 {
     seconds.map_or(u64::MAX, |s| (s * hz).round() as u64)
 }
 
+/// The stub robot's transport.
+enum StubLink {
+    Serial {
+        path: String,
+        baud: u32,
+        port: Option<Port>,
+    },
+    Can(Box<dyn CanBus>),
+}
+
+impl StubLink {
+    /// Reads what arrived; every accepted packet goes to `side`.
+    fn poll(&mut self, side: &mut RobotSide, now: u64, buf: &mut [u8]) {
+        match self {
+            StubLink::Serial { port, .. } => {
+                while let Some(p) = port.as_mut() {
+                    match read_some(p.as_mut(), buf) {
+                        ReadOutcome::Bytes(n) => {
+                            side.on_bytes(&buf[..n], now);
+                        }
+                        ReadOutcome::Empty => break,
+                        ReadOutcome::Failed => *port = None,
+                    }
+                }
+            }
+            StubLink::Can(bus) => {
+                for _ in 0..dreamflow_io::can::MAX_RX_PER_TICK {
+                    match bus.recv() {
+                        CanRx::Frame(f) => side.on_can(&f, now),
+                        CanRx::Empty | CanRx::Failed => break,
+                    }
+                }
+            }
+        }
+    }
+
+    /// Sends `m` (the next sequence number of its type).
+    fn send(&mut self, side: &mut RobotSide, m: &Message, now: u64) {
+        match self {
+            StubLink::Serial { port, .. } => {
+                if let Some(p) = port.as_mut() {
+                    let mut frame = [0u8; MAX_FRAME + 1];
+                    let n = side.ep.frame(m, now / 1000, &mut frame);
+                    let _ = write_frame(p.as_mut(), &frame[..n]);
+                }
+            }
+            StubLink::Can(bus) => {
+                if let Some(frames) = side.ep.can_frames(m, now / 1000) {
+                    for f in &frames {
+                        if bus.send(f) != CanTx::Sent {
+                            break;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Reopens a vanished serial device.
+    fn reopen(&mut self) {
+        if let StubLink::Serial { path, baud, port } = self {
+            if port.is_none() {
+                *port = open_port(path, *baud).ok();
+            }
+        }
+    }
+}
+
 fn robot(a: &RobotArgs) -> Result<(), String> {
-    let Some(path) = a.serial.as_deref() else {
-        return Err(match &a.can {
-            Some(i) => format!("{i}: the CAN link is not built yet (use --serial)"),
-            None => "--serial PATH is required".into(),
-        });
+    let (mut link, name) = match (&a.serial, &a.can) {
+        (Some(path), _) => (
+            StubLink::Serial {
+                path: path.clone(),
+                baud: a.baud,
+                port: Some(open_port(path, a.baud).map_err(|e| e.to_string())?),
+            },
+            path.clone(),
+        ),
+        (None, Some(iface)) => (
+            StubLink::Can(open_socketcan(iface).map_err(|e| e.to_string())?),
+            format!("CAN {iface}"),
+        ),
+        (None, None) => return Err("--serial PATH or --can IFACE is required".into()),
     };
-    let mut port = Some(open_port(path, a.baud).map_err(|e| e.to_string())?);
     let pose_sock = match &a.pose_to {
         Some(addr) => {
             let s = UdpSocket::bind("127.0.0.1:0").map_err(|e| format!("pose socket: {e}"))?;
@@ -145,80 +221,38 @@ fn robot(a: &RobotArgs) -> Result<(), String> {
         }
         None => None,
     };
-    let mut ep = Endpoint::new(Direction::ToRuntime, 0);
     let mut episode = load(&a.scenario)?;
     let period = (1e9 / a.rate) as u64;
     let dt = (1.0 / a.rate) as f32;
     let timeout = (a.heartbeat_timeout * 1e9) as u64;
-    let mut mode = RobotMode::Stand;
-    let (mut requested, mut estop) = (RobotMode::Stand, false);
-    let (mut last_hb, mut last_cmd_ns) = (None::<u64>, 0u64);
-    let mut cmd = [0f32; 3];
+    let mut side = RobotSide::new(timeout);
     let mut buf = [0u8; 4096];
-    let mut frame = [0u8; MAX_FRAME + 1];
     let mut ended = false;
     let mut deadline = monotonic_ns() + period;
     crate::say(format_args!(
-        "stub robot on {path}: {} Hz, heartbeat timeout {} s",
+        "stub robot on {name}: {} Hz, heartbeat timeout {} s",
         a.rate, a.heartbeat_timeout
     ));
     for tick in 0..ticks(a.scenario.seconds, a.rate) {
         sleep_until(deadline);
         deadline += period;
         let now = monotonic_ns();
-        if port.is_none() && tick % (a.rate as u64).max(1) == 0 {
-            port = open_port(path, a.baud).ok();
+        if tick % (a.rate as u64).max(1) == 0 {
+            link.reopen();
         }
-        while let Some(p) = port.as_mut() {
-            match read_some(p.as_mut(), &mut buf) {
-                ReadOutcome::Bytes(n) => ep.on_bytes(&buf[..n], now / 1000, |_, m| match m {
-                    Message::Command(c) => {
-                        cmd = c.velocity;
-                        last_cmd_ns = now;
-                    }
-                    Message::Heartbeat(_) => last_hb = Some(now),
-                    Message::Mode(m) => {
-                        requested = m.mode;
-                        estop = m.estop;
-                    }
-                    Message::State(_) => {}
-                }),
-                ReadOutcome::Empty => break,
-                ReadOutcome::Failed => port = None,
-            }
-        }
-        let hb_fresh = last_hb.is_some_and(|t| now - t <= timeout);
-        let next = if estop {
-            RobotMode::EStop
-        } else if mode == RobotMode::EStop {
-            // Released: back to standing only on a Stand request.
-            if requested == RobotMode::Stand {
-                RobotMode::Stand
-            } else {
-                RobotMode::EStop
-            }
-        } else if !hb_fresh {
-            if last_hb.is_some() {
-                RobotMode::LinkLost
-            } else {
-                RobotMode::Stand
-            }
-        } else {
-            requested
-        };
-        if next != mode {
+        link.poll(&mut side, now, &mut buf);
+        if let Some((old, next)) = side.update(now) {
             crate::say(format_args!(
-                "stub robot: mode {mode:?} -> {next:?}{}",
+                "stub robot: mode {old:?} -> {next:?}{}",
                 if next == RobotMode::LinkLost {
                     " (heartbeats ceased: robot stopped)"
                 } else {
                     ""
                 }
             ));
-            mode = next;
         }
-        let moving = mode == RobotMode::Walk && now - last_cmd_ns <= timeout;
-        let applied = if moving { cmd } else { [0.0; 3] };
+        let mode = side.mode;
+        let applied = side.applied(now);
         if !ended {
             if let Some(rec) = episode.step(applied, dt) {
                 ended = true;
@@ -242,20 +276,12 @@ fn robot(a: &RobotArgs) -> Result<(), String> {
                 [r.vel[0], r.vel[1], 0.0]
             },
             mode,
-            flags: (u8::from(mode == RobotMode::EStop) * RobotState::FLAG_ESTOP)
-                | (u8::from(mode == RobotMode::LinkLost) * RobotState::FLAG_LINK_LOST),
+            flags: side.state_flags(),
             ..Default::default()
         };
-        if let Some(p) = port.as_mut() {
-            let n = ep.frame(&Message::State(state), now / 1000, &mut frame);
-            let _ = write_frame(p.as_mut(), &frame[..n]);
-            let hb = Message::Heartbeat(Heartbeat {
-                mode: mode as u8,
-                ack_seq: ep.last_rx_seq,
-            });
-            let n = ep.frame(&hb, now / 1000, &mut frame);
-            let _ = write_frame(p.as_mut(), &frame[..n]);
-        }
+        link.send(&mut side, &Message::State(state), now);
+        let hb = side.heartbeat();
+        link.send(&mut side, &hb, now);
         if let Some(s) = &pose_sock {
             let mut d = [0u8; 16];
             d[..4].copy_from_slice(b"DFPS");
@@ -265,7 +291,7 @@ fn robot(a: &RobotArgs) -> Result<(), String> {
             let _ = s.send(&d);
         }
         if tick % (a.rate as u64).max(1) == 0 {
-            let c = ep.counters;
+            let c = side.ep.counters;
             crate::say(format_args!(
                 "stub robot t {:.1} s: mode {mode:?} pos ({:+.2}, {:+.2}) yaw {:+.2} cmd ({:+.3}, {:+.3}, {:+.3}) | rx ok {} crc {} framing {} decode {} gaps {} dup {} reordered {} late {} resync {}",
                 tick as f64 / a.rate,
