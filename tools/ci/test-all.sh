@@ -12,6 +12,8 @@
 #   6. the simulator's Python bindings: built with maturin, installed into
 #      the venv, ruff, pytest (shapes, auto-reset, bad inputs, and the same
 #      bytes as the Rust CLI for the same seed and commands)
+#   6b. the ROS 2 GridMap bridge (tools/ros2_bridge): ruff, pytest without
+#      ROS (stand-in messages, the runtime decoding what it encodes)
 #   7. model_export: ruff, and pytest (format round trips both ways, every
 #      bad-input case, PyTorch -> convert -> Rust parity per dtype, ONNX
 #      Runtime as a second oracle, the quantization report, rsl_rl policy
@@ -65,6 +67,10 @@ rm -rf target/wheels-sim
 "$VENV/bin/maturin" build -q --release --locked -m tools/sim/python/Cargo.toml -i "$VENV/bin/python" -o target/wheels-sim
 "$VENV/bin/pip" install -q --force-reinstall --no-deps target/wheels-sim/dreamflow_sim-*.whl
 (cd tools/sim/python && "$VENV/bin/ruff" check . && "$VENV/bin/ruff" format --check . \
+  && DREAMFLOW_BIN="$BIN" "$VENV/bin/python" -m pytest -q -s -p no:cacheprovider)
+
+step "ROS 2 GridMap bridge: ruff, pytest (stand-in messages; round trip through dreamflow maps decode)"
+(cd tools/ros2_bridge && "$VENV/bin/ruff" check . && "$VENV/bin/ruff" format --check . \
   && DREAMFLOW_BIN="$BIN" "$VENV/bin/python" -m pytest -q -s -p no:cacheprovider)
 
 step "model_export: ruff"

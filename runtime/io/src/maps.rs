@@ -223,6 +223,23 @@ impl Assembler {
     }
 }
 
+/// The datagrams of a map file (datagrams back to back, each one's length
+/// from its cell count at offset 76; a truncated tail is yielded as it
+/// is, and fails to decode).
+pub fn split_datagrams(bytes: &[u8]) -> impl Iterator<Item = &[u8]> {
+    let mut rest = bytes;
+    std::iter::from_fn(move || {
+        if rest.len() < heightmap::HEADER_LEN {
+            return None;
+        }
+        let n = u16::from_le_bytes([rest[76], rest[77]]) as usize;
+        let len = (heightmap::HEADER_LEN + 4 * n + 4).min(rest.len());
+        let (d, r) = rest.split_at(len);
+        rest = r;
+        Some(d)
+    })
+}
+
 /// Where the maps come from.
 pub enum MapSource {
     /// Datagrams on a UDP address.
@@ -306,12 +323,8 @@ impl RobotIo for MapFeed {
                     message: m,
                 };
                 let bytes = std::fs::read(p).map_err(|e| err(format!("cannot read: {e}")))?;
-                let mut rest = &bytes[..];
-                while rest.len() >= heightmap::HEADER_LEN {
-                    let n = u16::from_le_bytes([rest[76], rest[77]]) as usize;
-                    let len = (heightmap::HEADER_LEN + 4 * n + 4).min(rest.len());
-                    self.asm.push(&rest[..len]);
-                    rest = &rest[len..];
+                for d in split_datagrams(&bytes) {
+                    self.asm.push(d);
                 }
                 if self.asm.complete.is_none() {
                     return Err(err(format!(

@@ -8,8 +8,11 @@
 //! - `dreamflow run --config deploy.toml [--seconds S]` is the deployment:
 //!   the robot link and the height-map feed, the real-time loop with the
 //!   safety layer and the flight recorder, a status line a second;
-//! - `dreamflow stub robot --serial PATH` and `dreamflow stub maps --udp
-//!   ADDR` are the robot-side stubs (the simulator behind the real links);
+//! - `dreamflow stub robot --serial PATH | --can IFACE` and `dreamflow stub
+//!   maps --udp ADDR` are the robot-side stubs (the simulator
+//!   behind the real links);
+//! - `dreamflow maps decode FILE` prints the maps of a height-map datagram
+//!   file as JSON (the runtime's decoder);
 //! - `dreamflow demo [--episodes N] [--out DIR]`: the shipped DreamFlow
 //!   policy drives the simulated Go2 through Maze Easy, Maze Hard and
 //!   Hallway (figures, tick latency, top views); without shipped weights
@@ -42,6 +45,7 @@ mod demo;
 mod deploy;
 mod eval;
 mod kinematic;
+mod maps_cli;
 mod sim;
 mod sim_robot;
 mod stages;
@@ -164,10 +168,14 @@ enum Command {
     /// The simulator: baseline runs and pictures, scenario files, traces.
     #[command(subcommand)]
     Sim(sim::SimCommand),
-    /// Robot-side stubs over the real links: `stub robot --serial PATH`,
-    /// `stub maps --udp ADDR`.
+    /// Robot-side stubs over the real links: `stub robot --serial PATH |
+    /// --can IFACE`, `stub maps --udp ADDR`.
     #[command(subcommand)]
     Stub(stub::StubCommand),
+    /// Height-map datagram files: `maps decode FILE` prints their maps as
+    /// JSON, decoded by the runtime's decoder.
+    #[command(subcommand)]
+    Maps(maps_cli::MapsCommand),
     /// Load a weight file and run ticks on seeded synthetic inputs; or,
     /// with `--config deploy.toml`, the deployment: the configured robot
     /// link and height-map feed, the real-time loop, a status line a
@@ -275,6 +283,7 @@ fn run(cmd: Command) -> Result<(), String> {
             kernels,
         } => stages::run(&file, &inputs, &out, kernels),
         Command::Stub(cmd) => stub::run(cmd),
+        Command::Maps(cmd) => maps_cli::run(cmd),
         Command::Run {
             config: Some(config),
             seconds,
