@@ -125,3 +125,103 @@ fn records_round_trip() {
         .zip(&b.cells[..24])
         .all(|(x, y)| x.to_bits() == y.to_bits()));
 }
+
+#[test]
+fn a_damaged_log_is_reported_as_such_never_as_a_divergence() {
+    use dreamflow_control::recorder::{EndRecord, END_LEN};
+    use dreamflow_control::replay::{verify, ReplayError};
+    let dir = std::env::temp_dir().join(format!("dreamflow-integrity-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let log_path = dir.join("run.dflog");
+    let weights = fixture(1, |_| {});
+    record_run(&log_path, weights.bytes(), 50);
+    let log = std::fs::read(&log_path).unwrap();
+    let v = verify(&log).unwrap();
+    assert_eq!((v.records, v.end.records, v.end.last_tick), (50, 50, 49));
+    let (hl, rl) = (v.records_at, record_len(24));
+    let body_end = log.len() - END_LEN;
+
+    // Header damaged: its own CRC.
+    let mut bad = log.clone();
+    bad[hl - 6] ^= 1; // inside the config string length or text
+    let e = replay(&bad, weights.bytes()).unwrap_err();
+    assert!(e.is_integrity() && e.to_string().contains("header"), "{e}");
+
+    // Truncated inside a record, and inside the end record.
+    for cut in [hl + 10 * rl + 7, log.len() - 5] {
+        let e = replay(&log[..cut], weights.bytes()).unwrap_err();
+        assert!(matches!(e, ReplayError::Truncated { .. }), "{e}");
+        assert!(e.to_string().contains("truncated"), "{e}");
+    }
+    // Cut on a record boundary: no end record.
+    let e = replay(&log[..hl + 10 * rl], weights.bytes()).unwrap_err();
+    assert!(matches!(e, ReplayError::MissingEnd { records: 10 }), "{e}");
+    let e = replay(&log[..body_end], weights.bytes()).unwrap_err();
+    assert!(matches!(e, ReplayError::MissingEnd { records: 50 }), "{e}");
+
+    // A gap: record 20 removed (the end record rebuilt to match, so only
+    // the gap is wrong).
+    let rebuild = |records: &[u8], n: u64, last: u64| {
+        let mut b = log[..hl].to_vec();
+        b.extend_from_slice(records);
+        let end = EndRecord {
+            records: n,
+            last_tick: last,
+            dropped: 0,
+            digest: dreamflow_core::weight_file::crc32::crc32(&b),
+        };
+        b.extend_from_slice(&end.to_bytes());
+        b
+    };
+    let recs = &log[hl..body_end];
+    let mut gap = recs[..20 * rl].to_vec();
+    gap.extend_from_slice(&recs[21 * rl..]);
+    let e = replay(&rebuild(&gap, 49, 49), weights.bytes()).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            ReplayError::Gap {
+                after: Some(19),
+                next: 21
+            }
+        ),
+        "{e}"
+    );
+    // A duplicate: record 20 twice.
+    let mut dup = recs[..21 * rl].to_vec();
+    dup.extend_from_slice(&recs[20 * rl..]);
+    let e = replay(&rebuild(&dup, 51, 49), weights.bytes()).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            ReplayError::Duplicate {
+                tick: 20,
+                after: 20,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().contains("duplicate"), "{e}");
+    // The log's start missing.
+    let e = replay(&rebuild(&recs[rl..], 49, 49), weights.bytes()).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            ReplayError::Gap {
+                after: None,
+                next: 1
+            }
+        ),
+        "{e}"
+    );
+    // An end record that lies about the count, or a changed byte that the
+    // record CRC cannot see (none: every record byte is covered; the digest
+    // covers the header too).
+    let e = replay(&rebuild(recs, 49, 49), weights.bytes()).unwrap_err();
+    assert!(matches!(e, ReplayError::EndMismatch(_)), "{e}");
+    let mut tail = log.clone();
+    tail.push(0);
+    assert!(replay(&tail, weights.bytes()).is_err());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -124,14 +124,15 @@ pub fn run_loop(
         let p = st.controller.last_state().position;
         let c = st.out.command;
         crate::say(format_args!(
-            "t {:>5.1} s  mode {:?}  cmd ({:+.3}, {:+.3}, {:+.3})  pos ({:+.2}, {:+.2})",
+            "t {:>5.1} s  mode {:?}  cmd ({:+.3}, {:+.3}, {:+.3})  pos ({:+.2}, {:+.2})  log {}",
             (st.ticks - 1) as f64 / hz,
             st.out.mode,
             c[0],
             c[1],
             c[2],
             p[0],
-            p[1]
+            p[1],
+            rec.health()
         ));
     });
     for d in devices.iter_mut() {
@@ -139,7 +140,7 @@ pub fn run_loop(
     }
     drop(devices);
     let dropped = rec.dropped();
-    let written = rec.finish().map_err(|e| e.to_string())?;
+    let finished = rec.finish();
     let (p50, p99, p999, max) = stats.percentiles().unwrap_or_default();
     println!(
         "{} ticks, {} overruns, {} missed deadlines; wake-up error p50 {:.1} us p99 {:.1} us p99.9 {:.1} us max {:.1} us",
@@ -156,6 +157,10 @@ pub fn run_loop(
         ctl.counters(),
         last.map(|o| o.mode)
     );
+    let written = match finished {
+        Ok(n) => n,
+        Err(e) => return Err(format!("{}: {e}", log.display())),
+    };
     println!(
         "recorded {written} steps to {} ({dropped} dropped)",
         log.display()
