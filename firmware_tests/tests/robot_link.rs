@@ -9,6 +9,9 @@
 //! restarting the robot stub too; and killing the runtime must make the
 //! stub stop the robot by itself.
 //!
+//! A map from a file (`io.map_file`, written by `stub maps --out`) drives
+//! the loop to Active too.
+//!
 //! Timing-independent: every wait is bounded by a generous timeout and the
 //! assertions are on behaviour (modes, zero commands, counters).
 
@@ -416,13 +419,19 @@ struct Rig {
     pose_port: u16,
     runtime: Option<Proc>,
     robot: Option<Proc>,
-    _maps: Proc,
+    _maps: Option<Proc>,
     cfg: PathBuf,
     dir: PathBuf,
 }
 
 impl Rig {
     fn start(name: &str) -> Rig {
+        Self::start_with(name, false)
+    }
+
+    /// With `map_file`, the map comes from a file `stub maps --out` wrote
+    /// (`io.map_file`) instead of the UDP stream.
+    fn start_with(name: &str, map_file: bool) -> Rig {
         let dir = std::env::temp_dir().join(format!("dreamflow-hil-{name}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let weights = dir.join("fixture.dfw");
@@ -465,23 +474,36 @@ impl Rig {
             .nth(1)
             .unwrap()
             .trim_end_matches(')');
-        let maps = Proc::spawn(&[
-            "stub",
-            "maps",
-            "--udp",
-            &map_in_addr,
-            "--pose-from",
-            &pose,
-            "--scenario",
-            "maze-easy",
-            "--seed",
-            "3",
-        ]);
+        let (maps, map_key) = if map_file {
+            let f = dir.join("map.dfhm");
+            let f = f.display().to_string();
+            let out = Command::new(bin())
+                .args(["stub", "maps", "--out", &f, "--size", "80"])
+                .args(["--scenario", "maze-easy", "--seed", "3"])
+                .output()
+                .unwrap();
+            assert!(out.status.success(), "{out:?}");
+            (None, format!("map_file = {f:?}"))
+        } else {
+            let maps = Proc::spawn(&[
+                "stub",
+                "maps",
+                "--udp",
+                &map_in_addr,
+                "--pose-from",
+                &pose,
+                "--scenario",
+                "maze-easy",
+                "--seed",
+                "3",
+            ]);
+            (Some(maps), format!("map_udp = {runtime_map:?}"))
+        };
         let cfg = dir.join("deploy.toml");
         std::fs::write(
             &cfg,
             format!(
-                "[io]\nweights = {:?}\nserial = {runtime_path:?}\nmap_udp = {runtime_map:?}\nlog = {:?}\n[goal]\nposition = [{goal}]\n[operator]\nenable = true\n",
+                "[io]\nweights = {:?}\nserial = {runtime_path:?}\n{map_key}\nlog = {:?}\n[goal]\nposition = [{goal}]\n[operator]\nenable = true\n",
                 weights.display().to_string(),
                 dir.join("run.dflog").display().to_string()
             ),
@@ -667,6 +689,42 @@ fn the_runtime_drives_the_stubs_over_a_pty_and_udp_and_every_fault_stops_it() {
         |l| l.contains("LinkLost -> Walk"),
         120,
     );
+}
+
+#[test]
+fn a_map_from_a_file_drives_the_loop_to_active() {
+    // `stub maps --out` writes one map of the start's surroundings;
+    // `dreamflow run` takes it through io.map_file (never ageing) and,
+    // with the stub robot on the serial link, reaches Active.
+    let rig = Rig::start_with("mapfile", true);
+    let t0 = Instant::now();
+    wait_command(
+        rig.seen(),
+        t0,
+        "Active with a non-zero command (map from a file)",
+        120,
+        active,
+    );
+    let line = rig.runtime().wait_line(
+        "a status line with the map file",
+        |l| l.starts_with("status") && l.contains("mode Active"),
+        60,
+    );
+    println!("{line}");
+    assert!(
+        line.contains("maps file") && line.contains(".dfhm: open"),
+        "{line}"
+    );
+    let devices = rig
+        .runtime()
+        .last(|l| l.contains("devices:"))
+        .expect("devices line");
+    assert!(devices.contains("maps file"), "{devices}");
+    // The file's one map assembled, none withheld, and its age is that of
+    // a map that never ages.
+    assert_eq!(counter(&line, "maps file", "ok"), 1, "{line}");
+    assert_eq!(counter(&line, "maps file", "withheld"), 0, "{line}");
+    assert!(line.contains("map 0.00"), "{line}");
 }
 
 #[test]

@@ -9,7 +9,7 @@
 //!   the robot link and the height-map feed, the real-time loop with the
 //!   safety layer and the flight recorder, a status line a second;
 //! - `dreamflow stub robot --serial PATH | --can IFACE` and `dreamflow stub
-//!   maps --udp ADDR` are the robot-side stubs (the simulator
+//!   maps --udp ADDR | --out FILE` are the robot-side stubs (the simulator
 //!   behind the real links);
 //! - `dreamflow maps decode FILE` prints the maps of a height-map datagram
 //!   file as JSON (the runtime's decoder);
@@ -109,8 +109,8 @@ enum Command {
     Demo(demo::DemoArgs),
     /// Run the paper-size test fixture (f32, f16, int8) on synthetic inputs.
     DemoFixture {
-        /// Ticks per dtype.
-        #[arg(long, default_value_t = 2000)]
+        /// Ticks per dtype, in [1, 1e7].
+        #[arg(long, default_value_t = 2000, value_parser = tick_count)]
         ticks: usize,
     },
     /// Run each stage on golden inputs and write the runtime's outputs.
@@ -135,8 +135,8 @@ enum Command {
         /// Loop configuration (TOML); default: the built-in defaults.
         #[arg(long)]
         config: Option<PathBuf>,
-        /// Seconds to run.
-        #[arg(long, default_value_t = 10.0)]
+        /// Seconds to run, in (0, 3600].
+        #[arg(long, default_value_t = 10.0, value_parser = loop_seconds)]
         seconds: f64,
         /// Flight-recorder log to write.
         #[arg(long)]
@@ -169,7 +169,7 @@ enum Command {
     #[command(subcommand)]
     Sim(sim::SimCommand),
     /// Robot-side stubs over the real links: `stub robot --serial PATH |
-    /// --can IFACE`, `stub maps --udp ADDR`.
+    /// --can IFACE`, `stub maps --udp ADDR | --out FILE`.
     #[command(subcommand)]
     Stub(stub::StubCommand),
     /// Height-map datagram files: `maps decode FILE` prints their maps as
@@ -188,12 +188,12 @@ enum Command {
         /// io.map_udp or io.map_file, io.weights, [goal], [operator]).
         #[arg(long, conflicts_with = "file")]
         config: Option<PathBuf>,
-        /// With --config: stop after this many seconds (default: until
-        /// SIGINT or SIGTERM).
-        #[arg(long, requires = "config")]
+        /// With --config: stop after this many seconds, in (0, 1e6]
+        /// (default: until SIGINT or SIGTERM).
+        #[arg(long, requires = "config", value_parser = run_seconds)]
         seconds: Option<f64>,
-        /// Number of ticks.
-        #[arg(long, default_value_t = 1000)]
+        /// Number of ticks, in [1, 1e7].
+        #[arg(long, default_value_t = 1000, value_parser = tick_count)]
         ticks: usize,
         /// Kernel path (reference, portable, avx2, avx512, neon); default:
         /// the fastest this CPU supports.
@@ -203,6 +203,41 @@ enum Command {
         #[arg(long, default_value_t = 7)]
         seed: u64,
     },
+}
+
+/// Largest `dreamflow loop --seconds`: with `--sim` the pose trace holds
+/// one pose per tick (at most 3600 s x 2000 Hz).
+pub const MAX_LOOP_SECONDS: f64 = 3600.0;
+/// Largest `dreamflow run --config --seconds`.
+pub const MAX_RUN_SECONDS: f64 = 1e6;
+/// Largest `--ticks`.
+pub const MAX_TICKS: usize = 10_000_000;
+
+fn seconds_in(s: &str, max: f64) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|e| format!("{e}; must be a number of seconds in (0, {max}]"))?;
+    if v.is_finite() && v > 0.0 && v <= max {
+        Ok(v)
+    } else {
+        Err(format!("must be in (0, {max}] s"))
+    }
+}
+
+fn loop_seconds(s: &str) -> Result<f64, String> {
+    seconds_in(s, MAX_LOOP_SECONDS)
+}
+
+fn run_seconds(s: &str) -> Result<f64, String> {
+    seconds_in(s, MAX_RUN_SECONDS)
+}
+
+fn tick_count(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(v) if (1..=MAX_TICKS).contains(&v) => Ok(v),
+        _ => Err(format!("must be an integer in [1, {MAX_TICKS}]")),
+    }
 }
 
 fn main() -> ExitCode {

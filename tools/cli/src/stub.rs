@@ -7,10 +7,12 @@
 //!   robot by itself (mode LinkLost) until they return. With `--pose-to
 //!   ADDR` it also sends its pose (a `DFPS` datagram: magic, x, y, yaw as
 //!   `f32` LE) for `stub maps`, the way odometry feeds elevation mapping.
-//! - `dreamflow stub maps --udp ADDR`: streams the simulator's terrain
+//! - `dreamflow stub maps --udp ADDR | --out FILE`: streams the simulator's terrain
 //!   around the robot, as an elevation-mapping node sees it (occluded
 //!   scans fused into a robot-following grid_map), as height-map
-//!   datagrams (`docs/height-map-feed.md`), at `--rate` Hz.
+//!   datagrams (`docs/height-map-feed.md`), at `--rate` Hz; or, with
+//!   `--out FILE`, writes one such map of the start's surroundings to a
+//!   file (what `io.map_file` reads) and exits.
 //!
 //! Both take a scenario (`--scenario` or `--file`) and a seed.
 
@@ -85,8 +87,15 @@ pub struct RobotArgs {
 #[derive(Args)]
 pub struct MapsArgs {
     /// Where to send the datagrams.
-    #[arg(long)]
-    pub udp: String,
+    #[arg(long, required_unless_present = "out")]
+    pub udp: Option<String>,
+    /// Instead: write one map (after `--scans` scans from the pose) to this
+    /// file, the format `io.map_file` reads, and exit.
+    #[arg(long, conflicts_with = "udp")]
+    pub out: Option<PathBuf>,
+    /// With `--out`: scans fused into the map before it is written.
+    #[arg(long, default_value_t = 5)]
+    pub scans: u32,
     /// Receive the robot's pose from `stub robot --pose-to` here (default:
     /// the scenario's start, fixed).
     #[arg(long)]
@@ -319,9 +328,12 @@ fn robot(a: &RobotArgs) -> Result<(), String> {
 fn maps(a: &MapsArgs) -> Result<(), String> {
     let episode = load(&a.scenario)?;
     let world = &episode.scenario.world;
+    let Some(udp) = a.udp.as_deref() else {
+        let out = a.out.as_ref().expect("clap: --udp or --out");
+        return map_file(a, &episode, out);
+    };
     let sock = UdpSocket::bind("127.0.0.1:0").map_err(|e| format!("map socket: {e}"))?;
-    sock.connect(a.udp.as_str())
-        .map_err(|e| format!("{}: {e}", a.udp))?;
+    sock.connect(udp).map_err(|e| format!("{udp}: {e}"))?;
     let pose_in = match &a.pose_from {
         Some(addr) => {
             let s = UdpSocket::bind(addr.as_str()).map_err(|e| format!("{addr}: {e}"))?;
@@ -345,8 +357,8 @@ fn maps(a: &MapsArgs) -> Result<(), String> {
     let mut deadline = monotonic_ns() + period;
     let frame_id = name_field("odom").expect("short");
     crate::say(format_args!(
-        "stub maps to {}: {} x {} cells at {res} m, {} Hz",
-        a.udp, a.size, a.size, a.rate
+        "stub maps to {udp}: {} x {} cells at {res} m, {} Hz",
+        a.size, a.size, a.rate
     ));
     let mut sent = 0u64;
     for seq in 0..ticks(a.scenario.seconds, a.rate) {
@@ -398,5 +410,59 @@ fn maps(a: &MapsArgs) -> Result<(), String> {
             ));
         }
     }
+    Ok(())
+}
+
+/// `stub maps --out FILE`: one map of the terrain around the scenario's
+/// start, `--scans` scans fused, written as datagrams back to back.
+fn map_file(a: &MapsArgs, episode: &Episode, out: &std::path::Path) -> Result<(), String> {
+    let world = &episode.scenario.world;
+    let pose: Pose = episode.robot.pose;
+    let res = 0.1f32;
+    let mut mapper = ElevationMapper::new(world, [a.size as usize; 2], res, &pose, a.scenario.seed);
+    let spec = MapSpec {
+        rows: 40,
+        cols: 40,
+        resolution: res,
+        center: [1.0, 0.0],
+    };
+    let mut sensor = Sensor::new(a.scenario.seed ^ 0x3A95);
+    let mut local = vec![0f32; spec.rows * spec.cols];
+    for _ in 0..a.scans.max(1) {
+        sensor.scan(world, &pose, &spec, true, &mut local);
+        mapper.update(world, &pose, &spec, &local);
+    }
+    let m = &mapper.map;
+    let meta = MapMeta {
+        seq: 0,
+        stamp_ns: monotonic_ns(),
+        resolution: m.resolution,
+        size: [m.size[0] as u16, m.size[1] as u16],
+        position: m.position,
+        start_index: [m.start_index[0] as u16, m.start_index[1] as u16],
+        frame_id: name_field("odom").expect("short"),
+        layer_count: 1,
+    };
+    let mut bytes = Vec::new();
+    let mut datagrams = 0;
+    if !encode_map(&meta, &[("elevation", &m.data)], |d| {
+        bytes.extend_from_slice(d);
+        datagrams += 1;
+    }) {
+        return Err(format!(
+            "{} cells do not fit the datagram format",
+            m.data.len()
+        ));
+    }
+    std::fs::write(out, &bytes).map_err(|e| format!("{}: cannot write: {e}", out.display()))?;
+    let known = m.data.iter().filter(|v| v.is_finite()).count();
+    crate::say(format_args!(
+        "stub maps: wrote map at ({:+.2}, {:+.2}), {known} of {} cells known, {datagrams} datagrams ({} bytes) to {}",
+        m.position[0],
+        m.position[1],
+        m.data.len(),
+        bytes.len(),
+        out.display()
+    ));
     Ok(())
 }
