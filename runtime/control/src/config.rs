@@ -250,9 +250,112 @@ fn key_at(text: &str, at: usize) -> String {
     }
 }
 
+/// The range of one numeric configuration key: `min <= value <= max`,
+/// finite.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Range {
+    /// Dotted key.
+    pub key: &'static str,
+    /// Smallest accepted value.
+    pub min: f64,
+    /// Largest accepted value.
+    pub max: f64,
+    /// Unit (for errors and the documentation).
+    pub unit: &'static str,
+    /// Integer key (TOML integer).
+    pub integer: bool,
+}
+
+const fn range(key: &'static str, min: f64, max: f64, unit: &'static str, integer: bool) -> Range {
+    Range {
+        key,
+        min,
+        max,
+        unit,
+        integer,
+    }
+}
+
+/// The Go2's own command ranges (unitree_sdk2 `SportClient::Move`): the
+/// speed limits' ceilings.
+pub const GO2_VX_MAX: f64 = 3.8;
+/// See [`GO2_VX_MAX`].
+pub const GO2_VY_MAX: f64 = 1.0;
+/// See [`GO2_VX_MAX`].
+pub const GO2_WZ_MAX: f64 = 4.0;
+/// Ceiling of every input timeout that bounds a stop: 1 s, as Unitree's
+/// own command timeout.
+pub const MAX_STATE_TIMEOUT_S: f64 = 1.0;
+/// Largest |goal coordinate| (m).
+pub const MAX_GOAL_M: f32 = 1000.0;
+/// Longest device name or map layer (bytes).
+pub const MAX_NAME_LEN: usize = 256;
+/// Longest path (bytes).
+pub const MAX_PATH_LEN: usize = 4096;
+/// Largest configuration file (bytes).
+pub const MAX_CONFIG_BYTES: u64 = 64 * 1024;
+
+/// Every numeric key's range, checked at load ([`Config::validate`]) and
+/// listed in `docs/control-loop.md`. With these, any stop completes within
+/// `max(3.8 / 1, 4 / 1) + 1 / 10` = 4.1 s of its start
+/// ([`Config::stop_time_bound_s`] of the worst accepted configuration), and
+/// starts at most 1 s + one period after the robot state went silent.
+pub const RANGES: &[Range] = &[
+    range("rates.loop_hz", 10.0, 2000.0, "Hz", false),
+    range("rates.policy_every", 1.0, 100.0, "ticks", true),
+    range("limits.vx_max", 0.01, GO2_VX_MAX, "m/s", false),
+    range("limits.vy_max", 0.01, GO2_VY_MAX, "m/s", false),
+    range("limits.wz_max", 0.01, GO2_WZ_MAX, "rad/s", false),
+    range("limits.lin_acc_max", 1.0, 10.0, "m/s^2", false),
+    range("limits.ang_acc_max", 1.0, 20.0, "rad/s^2", false),
+    range("limits.goal_tolerance", 0.05, 5.0, "m", false),
+    range("limits.state_speed_max", 0.5, 10.0, "m/s", false),
+    range("limits.map_min_known", 0.01, 1.0, "(share of cells)", false),
+    range("timeouts.map_s", 0.01, 2.0, "s", false),
+    range("timeouts.state_s", 0.005, MAX_STATE_TIMEOUT_S, "s", false),
+    range("timeouts.goal_s", 0.1, 60.0, "s", false),
+    range("timeouts.future_tolerance_s", 0.0, 0.1, "s", false),
+    range("realtime.fifo_priority", 0.0, 99.0, "(0: off)", true),
+    range("realtime.cpu", 0.0, 1023.0, "(CPU index)", true),
+    range("realtime.spin_us", 0.0, 10_000.0, "us", true),
+    range("io.baud", 9600.0, 12_000_000.0, "baud", true),
+    range("io.late_ms", 0.0, 1000.0, "ms (0: off)", false),
+    range("io.map_min_known", 0.0, 1.0, "(share of cells)", false),
+];
+
+/// Reads a configuration file: only a regular file, at most
+/// [`MAX_CONFIG_BYTES`] (read with that bound), UTF-8. The error names the
+/// path.
+pub fn read_text(path: &Path) -> Result<String, ConfigError> {
+    use std::io::Read;
+    let name = path.display().to_string();
+    let f = std::fs::File::open(path).map_err(|e| err(&name, e.to_string()))?;
+    let meta = f.metadata().map_err(|e| err(&name, e.to_string()))?;
+    if !meta.is_file() {
+        return Err(err(&name, "not a regular file"));
+    }
+    let mut text = String::new();
+    f.take(MAX_CONFIG_BYTES + 1)
+        .read_to_string(&mut text)
+        .map_err(|e| err(&name, e.to_string()))?;
+    if text.len() as u64 > MAX_CONFIG_BYTES {
+        return Err(err(
+            &name,
+            format!("larger than the cap of {MAX_CONFIG_BYTES} bytes"),
+        ));
+    }
+    Ok(text)
+}
+
 impl Config {
     /// Parses and validates TOML text.
     pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        if text.len() as u64 > MAX_CONFIG_BYTES {
+            return Err(err(
+                "config",
+                format!("larger than the cap of {MAX_CONFIG_BYTES} bytes"),
+            ));
+        }
         let cfg: Config = toml::from_str(text).map_err(|e| {
             let key = e
                 .span()
@@ -263,89 +366,126 @@ impl Config {
         Ok(cfg)
     }
 
-    /// Reads and validates a file.
+    /// Reads and validates a file: a regular file of at most
+    /// [`MAX_CONFIG_BYTES`], read with that bound.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| err(&path.display().to_string(), e.to_string()))?;
+        let text = read_text(path)?;
         Self::from_toml(&text)
     }
 
-    /// Checks every value; the error names the first bad key.
+    /// Checks every value against its range ([`RANGES`]); the error names
+    /// the first bad key and its range, on one line.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let r = &self.rates;
-        if !(r.loop_hz.is_finite() && r.loop_hz > 0.0 && r.loop_hz <= 2000.0) {
-            return Err(err(
-                "rates.loop_hz",
-                format!("must be in (0, 2000], got {}", r.loop_hz),
-            ));
-        }
-        if r.policy_every == 0 {
-            return Err(err("rates.policy_every", "must be >= 1"));
-        }
-        let l = &self.limits;
-        for (k, v) in [
-            ("limits.vx_max", l.vx_max),
-            ("limits.vy_max", l.vy_max),
-            ("limits.wz_max", l.wz_max),
-            ("limits.lin_acc_max", l.lin_acc_max),
-            ("limits.ang_acc_max", l.ang_acc_max),
-            ("limits.goal_tolerance", l.goal_tolerance),
-            ("limits.state_speed_max", l.state_speed_max),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(err(k, format!("must be finite and > 0, got {v}")));
+        for r in RANGES {
+            let v = self.numeric(r.key);
+            let Some(v) = v else { continue };
+            // f32 keys hold the bounds rounded to f32: a relative slack of
+            // 1e-6 accepts them.
+            let slack = |b: f64| if r.integer { 0.0 } else { b.abs() * 1e-6 };
+            if !(v.is_finite() && v >= r.min - slack(r.min) && v <= r.max + slack(r.max)) {
+                return Err(err(
+                    r.key,
+                    format!("{v} is out of range [{}, {}] {}", r.min, r.max, r.unit),
+                ));
             }
         }
-        let mk = l.map_min_known;
-        if !(mk.is_finite() && (0.01..=1.0).contains(&mk)) {
-            return Err(err(
-                "limits.map_min_known",
-                format!("must be in [0.01, 1], got {mk}"),
-            ));
-        }
-        let t = &self.timeouts;
-        for (k, v) in [
-            ("timeouts.map_s", t.map_s),
-            ("timeouts.state_s", t.state_s),
-            ("timeouts.goal_s", t.goal_s),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(err(k, format!("must be finite and > 0, got {v}")));
+        if let Some(p) = self.goal.position {
+            if !p.iter().all(|v| v.is_finite() && v.abs() <= MAX_GOAL_M) {
+                return Err(err(
+                    "goal.position",
+                    format!("{p:?} is out of range [-{MAX_GOAL_M}, {MAX_GOAL_M}] m"),
+                ));
             }
-        }
-        let tol = t.future_tolerance_s;
-        if !(tol.is_finite() && (0.0..=0.1).contains(&tol)) {
-            return Err(err(
-                "timeouts.future_tolerance_s",
-                format!("must be in [0, 0.1], got {tol}"),
-            ));
-        }
-        if !(self.io.late_ms.is_finite() && self.io.late_ms >= 0.0) {
-            return Err(err("io.late_ms", "must be finite and >= 0"));
-        }
-        if self.io.baud == 0 {
-            return Err(err("io.baud", "must be > 0"));
-        }
-        if !(0.0..=1.0).contains(&self.io.map_min_known) {
-            return Err(err("io.map_min_known", "must be in [0, 1]"));
-        }
-        if self
-            .goal
-            .position
-            .is_some_and(|p| !p.iter().all(|v| v.is_finite()))
-        {
-            return Err(err("goal.position", "must be finite"));
-        }
-        if !(0..=99).contains(&self.realtime.fifo_priority) {
-            return Err(err("realtime.fifo_priority", "must be 0 (off) or 1..=99"));
         }
         if self.realtime.spin_us as u64 * 1000 >= self.period_ns() {
             return Err(err(
                 "realtime.spin_us",
-                "must be shorter than the loop period",
+                format!(
+                    "{} us must be shorter than the loop period ({} us)",
+                    self.realtime.spin_us,
+                    self.period_ns() / 1000
+                ),
             ));
         }
+        for (k, len) in [
+            ("io.map_layer", self.io.map_layer.len()),
+            ("io.serial", self.io.serial.as_ref().map_or(0, String::len)),
+            ("io.can", self.io.can.as_ref().map_or(0, String::len)),
+            (
+                "io.map_udp",
+                self.io.map_udp.as_ref().map_or(0, String::len),
+            ),
+        ] {
+            if len > MAX_NAME_LEN {
+                return Err(err(
+                    k,
+                    format!("{len} bytes is out of range [0, {MAX_NAME_LEN}] bytes"),
+                ));
+            }
+        }
+        for (k, p) in [
+            ("io.weights", &self.io.weights),
+            ("io.log", &self.io.log),
+            ("io.map_file", &self.io.map_file),
+        ] {
+            let len = p.as_ref().map_or(0, |p| p.as_os_str().len());
+            if len > MAX_PATH_LEN {
+                return Err(err(
+                    k,
+                    format!("{len} bytes is out of range [0, {MAX_PATH_LEN}] bytes"),
+                ));
+            }
+        }
         Ok(())
+    }
+
+    /// The value of a numeric key of [`RANGES`] (`None`: unset option or
+    /// not a key of the table).
+    pub fn numeric(&self, key: &str) -> Option<f64> {
+        let (r, l, t, rt, io) = (
+            &self.rates,
+            &self.limits,
+            &self.timeouts,
+            &self.realtime,
+            &self.io,
+        );
+        Some(match key {
+            "rates.loop_hz" => r.loop_hz,
+            "rates.policy_every" => r.policy_every as f64,
+            "limits.vx_max" => l.vx_max as f64,
+            "limits.vy_max" => l.vy_max as f64,
+            "limits.wz_max" => l.wz_max as f64,
+            "limits.lin_acc_max" => l.lin_acc_max as f64,
+            "limits.ang_acc_max" => l.ang_acc_max as f64,
+            "limits.goal_tolerance" => l.goal_tolerance as f64,
+            "limits.state_speed_max" => l.state_speed_max as f64,
+            "limits.map_min_known" => l.map_min_known as f64,
+            "timeouts.map_s" => t.map_s,
+            "timeouts.state_s" => t.state_s,
+            "timeouts.goal_s" => t.goal_s,
+            "timeouts.future_tolerance_s" => t.future_tolerance_s,
+            "realtime.fifo_priority" => rt.fifo_priority as f64,
+            "realtime.cpu" => rt.cpu? as f64,
+            "realtime.spin_us" => rt.spin_us as f64,
+            "io.baud" => io.baud as f64,
+            "io.late_ms" => io.late_ms,
+            "io.map_min_known" => io.map_min_known as f64,
+            _ => return None,
+        })
+    }
+
+    /// Ticks within which any stop completes once it started: the ramp
+    /// ([`Config::stop_time_bound_s`]) in periods, rounded up, plus the
+    /// tick that sees the command at zero.
+    pub fn stop_ticks_bound(&self) -> u64 {
+        (self.stop_time_bound_s() * self.rates.loop_hz - 1e-9).ceil() as u64 + 1
+    }
+
+    /// Upper bound (s) from the last robot state to the zero command when
+    /// the states stop: the state timeout, one period to see it, and the
+    /// ramp.
+    pub fn silence_stop_bound_s(&self) -> f64 {
+        self.timeouts.state_s + 1.0 / self.rates.loop_hz + self.stop_time_bound_s()
     }
 
     /// The loop period (ns).
@@ -373,6 +513,86 @@ mod tests {
         assert_eq!(c.rates.loop_hz, 50.0);
         assert_eq!(c.period_ns(), 20_000_000);
         assert!((c.stop_time_bound_s() - 0.52).abs() < 1e-9);
+    }
+
+    /// The TOML line setting `key` to `v`.
+    fn set(key: &str, v: f64, integer: bool) -> String {
+        let (table, field) = key.split_once('.').unwrap();
+        if integer {
+            format!("[{table}]\n{field} = {}\n", v as i64)
+        } else {
+            format!("[{table}]\n{field} = {v:?}\n")
+        }
+    }
+
+    #[test]
+    fn every_key_at_and_beyond_its_range() {
+        for r in RANGES {
+            for v in [r.min, r.max] {
+                let c = Config::from_toml(&set(r.key, v, r.integer))
+                    .unwrap_or_else(|e| panic!("{} = {v}: {e}", r.key));
+                let got = c.numeric(r.key).unwrap();
+                assert!((got - v).abs() <= v.abs() * 1e-6, "{}", r.key);
+                assert!(c.stop_time_bound_s() <= 4.1 + 1e-9);
+                assert!(c.silence_stop_bound_s() <= 1.0 + 0.1 + 4.1 + 1e-9);
+            }
+            let step = if r.integer {
+                1.0
+            } else {
+                (r.max - r.min) * 1e-3
+            };
+            let mut beyond = vec![r.max + step];
+            // Below an unsigned zero is a type error, not a range error.
+            if r.min > 0.0 || r.key == "realtime.fifo_priority" {
+                beyond.push(r.min - step.min(r.min.abs().max(step)));
+            }
+            if !r.integer {
+                beyond.push(f64::NAN);
+            }
+            for v in beyond {
+                let text = if v.is_nan() {
+                    set(r.key, 0.0, false).replace("0.0", "nan")
+                } else {
+                    set(r.key, v, r.integer)
+                };
+                let e = Config::from_toml(&text).unwrap_err();
+                assert_eq!(e.key, r.key, "{text}: {e}");
+                let range = format!("[{}, {}]", r.min, r.max);
+                assert!(e.to_string().contains(&range), "{text}: {e}");
+                assert_eq!(e.to_string().lines().count(), 1);
+            }
+        }
+    }
+
+    #[test]
+    fn the_worst_accepted_configuration_still_stops_in_bounded_time() {
+        let c = Config::from_toml(
+            "[rates]\nloop_hz = 10.0\n[limits]\nvx_max = 3.8\nvy_max = 1.0\nwz_max = 4.0\n\
+             lin_acc_max = 1.0\nang_acc_max = 1.0\n[timeouts]\nstate_s = 1.0\n",
+        )
+        .unwrap();
+        assert!((c.stop_time_bound_s() - 4.1).abs() < 1e-6);
+        assert_eq!(c.stop_ticks_bound(), 42);
+        assert!((c.silence_stop_bound_s() - 5.2).abs() < 1e-6);
+        assert_eq!(Config::default().stop_ticks_bound(), 27);
+    }
+
+    #[test]
+    fn sizes_are_capped() {
+        let big = format!("# {}\n", "x".repeat(MAX_CONFIG_BYTES as usize));
+        assert!(Config::from_toml(&big).is_err());
+        let e =
+            Config::from_toml(&format!("[io]\nmap_layer = \"{}\"\n", "a".repeat(300))).unwrap_err();
+        assert_eq!(e.key, "io.map_layer");
+        let e = Config::from_toml("[goal]\nposition = [1e9, 0.0]\n").unwrap_err();
+        assert_eq!(e.key, "goal.position");
+        assert!(
+            read_text(Path::new("/dev/null")).is_err(),
+            "not a regular file"
+        );
+        let e = Config::from_toml("[realtime]\nspin_us = 10000\n[rates]\nloop_hz = 200.0\n")
+            .unwrap_err();
+        assert_eq!(e.key, "realtime.spin_us");
     }
 
     #[test]

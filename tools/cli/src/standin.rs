@@ -53,7 +53,7 @@ pub fn run_loop(
 ) -> Result<(), String> {
     let (cfg, cfg_text) = match config {
         Some(p) => {
-            let text = std::fs::read_to_string(p).map_err(|e| format!("{}: {e}", p.display()))?;
+            let text = dreamflow_control::config::read_text(p).map_err(|e| e.to_string())?;
             (Config::from_toml(&text).map_err(|e| e.to_string())?, text)
         }
         None => (Config::default(), String::new()),
