@@ -97,9 +97,8 @@ class Part2:
 
         files: dict[str, dict[str, Path]] = {}
         for m, ck in ckpts.items():
-            st = Stage(
-                self.out, f"export_{m}", _key(ck.read_bytes().hex()[:4096], str(ck), self.part1_key), self.timings
-            )
+            key = _key(hashlib.sha256(ck.read_bytes()).hexdigest(), self.part1_key, "int8-cfm-f16")
+            st = Stage(self.out, f"export_{m}", key, self.timings)
 
             def run(d: Path, m=m, ck=ck):
                 base = torch.load(self.part1 / "checkpoints" / "deployment.pt", weights_only=True)
@@ -130,7 +129,8 @@ class Part2:
         p = self.p
         res = {}
         for dtype in ("f32", "int8"):
-            key = _key({m: files[m][dtype].read_bytes().hex()[:64] for m in METHODS}, p.eval_episodes, p.eval_seed)
+            digests = {m: hashlib.sha256(files[m][dtype].read_bytes()).hexdigest() for m in METHODS}
+            key = _key(digests, p.eval_episodes, p.eval_seed, p.policy_every)
             st = Stage(self.out, f"eval_{dtype}", key, self.timings)
 
             def run(d: Path, dtype=dtype):
