@@ -15,12 +15,15 @@
 //!   settings and deadline accounting;
 //! - [`config`]: the TOML configuration with errors that name the key;
 //! - [`robot`]: the robot interface every link implements, and the loop
-//!   over a list of devices.
+//!   over a list of devices;
+//! - [`status`]: the status line's snapshot, handed to a printer thread
+//!   without allocating or waiting in the loop.
 //!
 //! Behaviour is documented in `docs/control-loop.md`.
 
 pub mod config;
 pub mod controller;
+pub mod guard;
 pub mod messages;
 pub mod observation;
 pub mod recorder;
@@ -28,4 +31,5 @@ pub mod replay;
 pub mod robot;
 pub mod rt;
 pub mod safety;
+pub mod status;
 pub mod watchdog;

@@ -241,10 +241,14 @@ fn tick_count(s: &str) -> Result<usize, String> {
 }
 
 fn main() -> ExitCode {
+    // Closed stdio becomes /dev/null (so no file opened later becomes fd
+    // 1), and a panic reports itself without panicking again.
+    dreamflow_control::guard::ensure_stdio_open();
+    dreamflow_control::guard::install_panic_hook();
     match run(Cli::parse().command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            dreamflow_control::guard::complain(format_args!("error: {e}"));
             ExitCode::FAILURE
         }
     }
@@ -341,11 +345,7 @@ fn run(cmd: Command) -> Result<(), String> {
 /// Prints a line to stdout, ignoring a closed stdout (a real-time process
 /// must not die of its surroundings).
 pub fn say(args: std::fmt::Arguments<'_>) {
-    use std::io::Write;
-    let mut out = std::io::stdout().lock();
-    let _ = out.write_fmt(args);
-    let _ = out.write_all(b"\n");
-    let _ = out.flush();
+    dreamflow_control::guard::say(args)
 }
 
 /// `dreamflow demo-fixture`: the paper-size test fixture in f32, f16 and

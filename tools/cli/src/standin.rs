@@ -8,7 +8,8 @@
 use crate::kinematic::KinematicRobot;
 use crate::sim_robot::SimRobot;
 use dreamflow_control::config::Config;
-use dreamflow_control::controller::Controller;
+use dreamflow_control::controller::{Controller, StepOutput};
+use dreamflow_control::guard::{self, RampDown};
 use dreamflow_control::messages::Operator;
 use dreamflow_control::recorder::{record_len, LogHeader, Recorder};
 use dreamflow_control::replay;
@@ -62,12 +63,12 @@ pub fn run_loop(
     let file = WeightFile::parse(buf.bytes()).map_err(|e| e.to_string())?;
     let policy = Policy::new(&file).map_err(|e| e.to_string())?;
     let cells = policy.config().map.cells();
-    println!(
+    guard::say(format_args!(
         "model `{}` ({}), kernels {}",
         policy.config().model_id_str(),
         crate::provenance(&file),
         policy.kernel_path().name()
-    );
+    ));
     let header = LogHeader {
         map_cells: cells as u32,
         record_len: record_len(cells) as u32,
@@ -80,20 +81,23 @@ pub fn run_loop(
     );
     let rec = Recorder::start(sink, &header, 4096, Duration::from_millis(5))
         .map_err(|e| e.to_string())?;
-    println!("real-time settings: {}", apply_realtime(&cfg.realtime));
+    guard::say(format_args!(
+        "real-time settings: {}",
+        apply_realtime(&cfg.realtime)
+    ));
     let mut ctl = Box::new(Controller::new(cfg.clone(), policy));
     let dt = 1.0 / cfg.rates.loop_hz as f32;
     let geo = ctl.policy().config().map;
     let png = sim.as_ref().and_then(|t| t.png.clone());
     let mut robot = sim.map(|t| {
-        println!(
+        guard::say(format_args!(
             "simulator: scenario `{}`, start ({:.2}, {:.2}), goal ({:.2}, {:.2})",
             t.scenario.name,
             t.scenario.start.x,
             t.scenario.start.y,
             t.scenario.goal[0],
             t.scenario.goal[1]
-        );
+        ));
         let mut r = SimRobot::new(t.scenario, t.seed, &geo, &t.episode);
         r.dt = dt;
         r
@@ -101,7 +105,8 @@ pub fn run_loop(
     let ticks = (seconds * cfg.rates.loop_hz).round() as u64;
     // The pose trace grows inside the loop: reserve it up front.
     if let Some(r) = robot.as_mut() {
-        r.poses.reserve(ticks as usize + 1);
+        r.poses
+            .reserve(ticks as usize + cfg.stop_ticks_bound() as usize + 2);
     }
     let mut standin = KinematicRobot::new(dt, cells);
     let mut devices: Vec<Box<dyn RobotIo + '_>> = match robot.as_mut() {
@@ -109,6 +114,7 @@ pub fn run_loop(
         None => vec![Box::new(&mut standin)],
     };
     open_all(&mut devices).map_err(|e| e.to_string())?;
+    let stop = guard::install_stop_signals();
     let opts = DriveOptions {
         max_ticks: ticks,
         operator: Operator {
@@ -116,25 +122,46 @@ pub fn run_loop(
             estop: false,
             reset: false,
         },
-        stop: None,
+        stop: Some(stop),
         status_every: cfg.rates.loop_hz as u64,
     };
     let hz = cfg.rates.loop_hz;
-    let (stats, last) = drive(&mut ctl, &mut devices, Some(&rec), &opts, |st| {
-        let p = st.controller.last_state().position;
-        let c = st.out.command;
-        crate::say(format_args!(
-            "t {:>5.1} s  mode {:?}  cmd ({:+.3}, {:+.3}, {:+.3})  pos ({:+.2}, {:+.2})  log {}",
-            (st.ticks - 1) as f64 / hz,
-            st.out.mode,
-            c[0],
-            c[1],
-            c[2],
-            p[0],
-            p[1],
-            rec.health()
-        ));
+    // The loop, then the ramp to zero (at the end, on SIGINT/SIGTERM): a
+    // panic in either is caught here, and the zero command still goes to
+    // every device.
+    let run = guard::guarded(&mut devices, |devices| {
+        let (stats, _) = drive(&mut ctl, devices, Some(&rec), &opts, |st| {
+            let p = st.controller.last_state().position;
+            let c = st.out.command;
+            guard::say(format_args!(
+                "t {:>5.1} s  mode {:?}  cmd ({:+.3}, {:+.3}, {:+.3})  pos ({:+.2}, {:+.2})  log {}",
+                (st.ticks - 1) as f64 / hz,
+                st.out.mode,
+                c[0],
+                c[1],
+                c[2],
+                p[0],
+                p[1],
+                rec.health()
+            ));
+        });
+        let (ramp_ticks, last) = ramp_down(&mut ctl, devices, &rec);
+        (stats, ramp_ticks, last)
     });
+    let (stats, ramp_ticks, last) = match run {
+        Ok(r) => r,
+        Err(msg) => {
+            let _ = rec.finish();
+            return Err(format!(
+                "the loop panicked ({msg}); the zero command was sent to every device"
+            ));
+        }
+    };
+    if guard::signals() > 0 {
+        guard::say(format_args!(
+            "stop requested (signal): ramped to zero in {ramp_ticks} ticks"
+        ));
+    }
     for d in devices.iter_mut() {
         d.close();
     }
@@ -142,7 +169,7 @@ pub fn run_loop(
     let dropped = rec.dropped();
     let finished = rec.finish();
     let (p50, p99, p999, max) = stats.percentiles().unwrap_or_default();
-    println!(
+    guard::say(format_args!(
         "{} ticks, {} overruns, {} missed deadlines; wake-up error p50 {:.1} us p99 {:.1} us p99.9 {:.1} us max {:.1} us",
         stats.ticks,
         stats.overruns,
@@ -151,23 +178,23 @@ pub fn run_loop(
         p99 as f64 / 1e3,
         p999 as f64 / 1e3,
         max as f64 / 1e3
-    );
-    println!(
+    ));
+    guard::say(format_args!(
         "counters {:?}; last mode {:?}",
         ctl.counters(),
         last.map(|o| o.mode)
-    );
+    ));
     let written = match finished {
         Ok(n) => n,
         Err(e) => return Err(format!("{}: {e}", log.display())),
     };
-    println!(
+    guard::say(format_args!(
         "recorded {written} steps to {} ({dropped} dropped)",
         log.display()
-    );
+    ));
     if let Some(r) = &robot {
         match r.ended() {
-            Some(rec) => println!(
+            Some(rec) => guard::say(format_args!(
                 "simulator: episode ended: {} in {:.2} s, path {:.2} m, {} collisions",
                 if rec.success {
                     "success"
@@ -177,15 +204,15 @@ pub fn run_loop(
                 rec.time_s,
                 rec.path,
                 rec.collisions
-            ),
-            None => println!(
+            )),
+            None => guard::say(format_args!(
                 "simulator: episode still running after {seconds} s, {} collisions",
                 r.collisions()
-            ),
+            )),
         }
         if let Some(out) = &png {
             crate::sim::draw(r.scenario(), &r.poses, out, r.config())?;
-            println!("wrote {}", out.display());
+            guard::say(format_args!("wrote {}", out.display()));
         }
     }
     Ok(())
@@ -197,11 +224,16 @@ pub fn replay(log: &Path, weights_path: Option<&Path>) -> Result<(), String> {
     let buf = weights(weights_path)?;
     let r = replay::replay(&bytes, buf.bytes()).map_err(|e| e.to_string())?;
     if !r.same_weights {
-        println!("note: the weight file differs from the one recorded (CRC-32)");
+        guard::say(format_args!(
+            "note: the weight file differs from the one recorded (CRC-32)"
+        ));
     }
     match r.divergence {
         None => {
-            println!("{} steps replayed: identical bit for bit", r.records);
+            guard::say(format_args!(
+                "{} steps replayed: identical bit for bit",
+                r.records
+            ));
             Ok(())
         }
         Some(d) => Err(format!(
@@ -209,4 +241,35 @@ pub fn replay(log: &Path, weights_path: Option<&Path>) -> Result<(), String> {
             d.tick, d.field, d.recorded, d.replayed
         )),
     }
+}
+
+/// Runs the loop with the operator's enable off until the command is zero
+/// and the mode is not Active, at most `Config::stop_ticks_bound() + 1`
+/// ticks; returns the ticks it took and the last output.
+fn ramp_down(
+    ctl: &mut Controller<'_>,
+    devices: &mut Vec<Box<dyn RobotIo + '_>>,
+    rec: &Recorder,
+) -> (u64, Option<StepOutput>) {
+    let done = std::sync::atomic::AtomicBool::new(false);
+    let bound = ctl.config().stop_ticks_bound() + 1;
+    let mut ramp: Vec<Box<dyn RobotIo + '_>> = devices
+        .iter_mut()
+        .map(|d| Box::new(&mut **d) as Box<dyn RobotIo + '_>)
+        .collect();
+    ramp.push(Box::new(RampDown));
+    let opts = DriveOptions {
+        max_ticks: bound,
+        operator: Operator::default(),
+        stop: Some(&done),
+        status_every: 1,
+    };
+    let mut n = 0;
+    let (_, last) = drive(ctl, &mut ramp, Some(rec), &opts, |st| {
+        n = st.ticks;
+        if st.out.command == [0.0; 3] && st.out.mode != dreamflow_control::safety::Mode::Active {
+            done.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    });
+    (n, last)
 }
