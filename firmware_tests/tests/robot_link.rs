@@ -728,6 +728,60 @@ fn a_map_from_a_file_drives_the_loop_to_active() {
 }
 
 #[test]
+fn a_closed_stdout_does_not_stop_the_runtime() {
+    // `dreamflow run` whose stdout pipe is closed from the start: the
+    // status lines fail (EPIPE), are counted, and the run ends normally
+    // after --seconds, reporting the loss on stderr.
+    let dir = std::env::temp_dir().join(format!("dreamflow-hil-stdout-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let weights = dir.join("w.dfw").display().to_string();
+    let map = dir.join("map.dfhm").display().to_string();
+    for args in [
+        &["fixture", "--dtype", "int8", "--out", &weights][..],
+        &["stub", "maps", "--out", &map][..],
+    ] {
+        let out = Command::new(bin()).args(args).output().unwrap();
+        assert!(out.status.success(), "{args:?}: {out:?}");
+    }
+    let tty = pty();
+    let cfg = dir.join("c.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[io]\nweights = {weights:?}\nserial = {:?}\nmap_file = {map:?}\n",
+            tty.path
+        ),
+    )
+    .unwrap();
+    let mut child = Command::new(bin())
+        .args(["run", "--config"])
+        .arg(&cfg)
+        .args(["--seconds", "3"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take()); // the reader goes away
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "the run did not end"
+        );
+        thread::sleep(Duration::from_millis(50));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert!(status.success(), "{status:?}: {err}");
+    assert!(err.contains("status lines lost (stdout closed"), "{err}");
+    println!("closed stdout: {}", err.trim());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn bad_configurations_and_devices_are_one_line_and_a_failure() {
     let dir = std::env::temp_dir().join(format!("dreamflow-hil-cfg-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

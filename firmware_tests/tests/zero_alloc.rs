@@ -125,3 +125,197 @@ fn ten_thousand_loop_steps_with_recorder_allocate_nothing() {
     assert_eq!(written + dropped, 10_000);
     println!("10,000 loop steps: 0 allocations, {written} records written, {dropped} dropped");
 }
+
+/// The deployment loop as `dreamflow run` drives it, minus the OS devices:
+/// `drive()` over the CAN link on the in-process bus (with the robot's
+/// side of the link answering on the same bus), a map source, the fixed
+/// goal, the flight recorder, and the status snapshot handed to a printer
+/// thread every 10 ticks. A probe device, first in the list, reads this
+/// thread's allocation counter every tick: from tick 50 on, not one
+/// allocation in the loop thread (the printer thread formats and
+/// allocates; its allocations are its own).
+#[test]
+fn drive_iterations_with_the_can_link_and_the_status_handoff_allocate_nothing() {
+    use dreamflow_control::config::Config;
+    use dreamflow_control::controller::{Controller, StepOutput};
+    use dreamflow_control::messages::{HeightMap, Operator, StepInputs};
+    use dreamflow_control::recorder::{record_len, LogHeader, Recorder};
+    use dreamflow_control::robot::{drive, open_all, DriveOptions, Health, IoError, RobotIo};
+    use dreamflow_control::safety::Mode;
+    use dreamflow_control::status::{device_names, spawn_printer, Snapshot, StatusHandoff};
+    use dreamflow_io::can::{BusPort, CanBus, CanLink, CanRx, InProcessBus};
+    use dreamflow_io::robot_side::RobotSide;
+    use dreamflow_io::GoalSource;
+    use dreamflow_link::msg::{Message, RobotState as WireState};
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use std::sync::Arc;
+
+    const TICKS: usize = 400;
+
+    struct Probe(Arc<Vec<AtomicU64>>, usize);
+    impl RobotIo for Probe {
+        fn name(&self) -> &str {
+            "probe"
+        }
+        fn open(&mut self) -> Result<(), IoError> {
+            Ok(())
+        }
+        fn receive(&mut self, _: u64, _: &mut StepInputs) {
+            if let Some(c) = self.0.get(self.1) {
+                c.store(allocations(), Ordering::Relaxed);
+            }
+            self.1 += 1;
+        }
+        fn send(&mut self, _: u64, _: &StepOutput) {}
+        fn health(&self, _: u64) -> Health {
+            Health::default()
+        }
+        fn close(&mut self) {}
+    }
+
+    /// The robot, on the same bus: answers every tick with its state and
+    /// heartbeat, as the stub does.
+    struct Robot {
+        side: RobotSide,
+        bus: BusPort,
+    }
+    impl RobotIo for Robot {
+        fn name(&self) -> &str {
+            "robot side"
+        }
+        fn open(&mut self) -> Result<(), IoError> {
+            Ok(())
+        }
+        fn receive(&mut self, now: u64, _: &mut StepInputs) {
+            while let CanRx::Frame(f) = self.bus.recv() {
+                self.side.on_can(&f, now);
+            }
+            self.side.update(now);
+            let state = Message::State(WireState {
+                orientation: WireState::orientation_from_yaw(0.0),
+                mode: self.side.mode,
+                ..Default::default()
+            });
+            for m in [state, self.side.heartbeat()] {
+                for f in &self.side.ep.can_frames(&m, now / 1000).unwrap() {
+                    self.bus.send(f);
+                }
+            }
+        }
+        fn send(&mut self, _: u64, _: &StepOutput) {}
+        fn health(&self, _: u64) -> Health {
+            Health::default()
+        }
+        fn close(&mut self) {}
+    }
+
+    /// Flat known ground, fresh every tick.
+    struct Flat(Box<HeightMap>);
+    impl RobotIo for Flat {
+        fn name(&self) -> &str {
+            "flat map"
+        }
+        fn open(&mut self) -> Result<(), IoError> {
+            Ok(())
+        }
+        fn receive(&mut self, now: u64, inputs: &mut StepInputs) {
+            self.0.stamp_ns = now;
+            inputs.map = Some(*self.0);
+        }
+        fn send(&mut self, _: u64, _: &StepOutput) {}
+        fn health(&self, now: u64) -> Health {
+            Health {
+                open: true,
+                last_rx_ns: Some(now),
+                ..Default::default()
+            }
+        }
+        fn close(&mut self) {}
+    }
+
+    let model = FloatModel::seeded(paper_spec(1), 1);
+    let buf = AlignedBuf::new(&model.to_dfw(Dtype::I8));
+    let file = WeightFile::parse(buf.bytes()).unwrap();
+    let cells = 600;
+    let mut cfg = Config::default();
+    cfg.rates.loop_hz = 400.0; // the test's duration only
+    let mut ctl = Box::new(Controller::new(cfg, Policy::new(&file).unwrap()));
+    let header = LogHeader {
+        map_cells: cells as u32,
+        record_len: record_len(cells) as u32,
+        weights_crc32: file.crc32,
+        kernels: ctl.policy().kernel_path().name().into(),
+        config_toml: String::new(),
+    };
+    let rec = Recorder::start(
+        std::io::sink(),
+        &header,
+        1024,
+        std::time::Duration::from_millis(1),
+    )
+    .unwrap();
+    let bus = InProcessBus::new(4096);
+    let counts: Arc<Vec<AtomicU64>> = Arc::new((0..TICKS).map(|_| AtomicU64::new(0)).collect());
+    let mut map = Box::<HeightMap>::default();
+    map.len = cells as u16;
+    map.cells[..cells].fill(0.0);
+    let mut devices: Vec<Box<dyn RobotIo>> = vec![
+        Box::new(Probe(counts.clone(), 0)),
+        Box::new(CanLink::in_process(&bus, 0)),
+        Box::new(Robot {
+            side: RobotSide::new(200_000_000),
+            bus: bus.attach(),
+        }),
+        Box::new(Flat(map)),
+        Box::new(GoalSource::new([5.0, 1.0], 1)),
+    ];
+    open_all(&mut devices).unwrap();
+    let handoff = Arc::new(StatusHandoff::default());
+    let printer = spawn_printer(
+        handoff.clone(),
+        device_names(&devices),
+        std::time::Duration::from_millis(5),
+        std::io::sink,
+    );
+    let opts = DriveOptions {
+        max_ticks: TICKS as u64,
+        operator: Operator {
+            enable: true,
+            estop: false,
+            reset: false,
+        },
+        stop: None,
+        status_every: 10,
+    };
+    let mut active = 0u64;
+    let (stats, last) = drive(&mut ctl, &mut devices, Some(&rec), &opts, |st| {
+        active += u64::from(st.out.mode == Mode::Active);
+        handoff.publish(Snapshot::capture(st));
+    });
+    let printed = printer.finish();
+    let link = devices[1].health(0);
+    for d in devices.iter_mut() {
+        d.close();
+    }
+    rec.finish().unwrap();
+    let c: Vec<u64> = counts.iter().map(|c| c.load(Ordering::Relaxed)).collect();
+    let during = c[TICKS - 1] - c[50];
+    assert_eq!(stats.ticks, TICKS as u64);
+    assert!(
+        link.link.ok > 300,
+        "the CAN link carried the state: {link:?}"
+    );
+    assert_eq!(link.link.rejected(), 0, "{link:?}");
+    assert!(active > 10, "the loop was Active at {active} status calls");
+    assert_eq!(last.unwrap().mode, Mode::Active);
+    assert!(printed.lines.load(Ordering::Relaxed) > 0);
+    assert_eq!(
+        during, 0,
+        "{during} allocations in the loop thread over ticks 50..{TICKS} of drive()"
+    );
+    println!(
+        "drive(): 0 allocations in ticks 50..{TICKS} (CAN link, robot side, map, goal, recorder, status handoff); {} status lines printed, {} handoffs skipped",
+        printed.lines.load(Ordering::Relaxed),
+        handoff.skipped.load(Ordering::Relaxed)
+    );
+}

@@ -2,10 +2,13 @@
 //! opens the configured devices (the robot link, the height-map feed, the
 //! goal), runs the fixed-rate loop with the safety layer and the flight
 //! recorder, and prints a status line once a second: rate, overruns,
-//! input ages, link counters, mode. A bad configuration, missing weights
-//! or an unavailable device is one line naming the key or device, and a
+//! input ages, link counters, mode. The loop only hands a snapshot to a
+//! printer thread, which formats and writes the line
+//! (`dreamflow_control::status`). A bad configuration, missing weights or
+//! an unavailable device is one line naming the key or device, and a
 //! non-zero exit. At run time nothing from outside stops the process: bad
-//! frames, a vanished device or a closed stdout are counted or ignored,
+//! frames, a vanished device or a closed stdout are counted (lost status
+//! lines are reported on stderr at the end) or ignored,
 //! and the safe command goes on. SIGINT and SIGTERM stop the loop, which
 //! then sends a last zero command.
 
@@ -15,14 +18,17 @@ use dreamflow_control::messages::Operator;
 use dreamflow_control::recorder::{record_len, LogHeader, Recorder};
 use dreamflow_control::robot::{drive, open_all, DriveOptions, RobotIo, Status};
 use dreamflow_control::rt::apply_realtime;
+use dreamflow_control::status::{device_names, spawn_printer, Snapshot, StatusHandoff};
 use dreamflow_core::{Policy, WeightFile};
 use dreamflow_io::can::CanLink;
 use dreamflow_io::maps::{MapFeed, MapSource};
 use dreamflow_io::serial::SerialLink;
 use dreamflow_io::GoalSource;
 use dreamflow_testkit::AlignedBuf;
+use std::io::Write;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -37,10 +43,6 @@ fn install_signals() {
         libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
         libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
     }
-}
-
-fn age(a: Option<u64>) -> String {
-    a.map_or("never".into(), |ns| format!("{:.2}", ns as f64 * 1e-9))
 }
 
 /// Runs the deployment loop of `config` for `seconds` (default: until a
@@ -139,65 +141,39 @@ pub fn run(config: &Path, seconds: Option<f64>) -> Result<(), String> {
         stop: Some(&STOP),
         status_every: (hz.round() as u64).max(1),
     };
-    let mut prev: Option<(u64, u64)> = None;
+    // The status line: the loop only copies a snapshot into the handoff
+    // (no allocation, no I/O, never waiting); the printer thread formats
+    // and writes it, and counts what a closed stdout refuses.
+    let handoff = Arc::new(StatusHandoff::default());
+    let printer = spawn_printer(
+        handoff.clone(),
+        device_names(&devices),
+        Duration::from_millis(50),
+        std::io::stdout,
+    );
     let (stats, last) = drive(
         &mut ctl,
         &mut devices,
         rec.as_ref(),
         &opts,
         |st: &Status<'_, '_, '_>| {
-            let rate = prev.map_or(0.0, |(t, k)| {
-                (st.ticks - k) as f64 / ((st.now_ns - t) as f64 * 1e-9).max(1e-9)
-            });
-            prev = Some((st.now_ns, st.ticks));
-            let [s, m, g] = st.controller.input_ages(st.now_ns);
-            let mut line = format!(
-            "status t {:.1} s mode {:?} reasons {:#04x} cmd ({:+.3}, {:+.3}, {:+.3}) | rate {:.1} Hz overruns {} missed {} | ages state {} map {} goal {} |",
-            st.now_ns as f64 * 1e-9,
-            st.out.mode,
-            st.out.reasons,
-            st.out.command[0],
-            st.out.command[1],
-            st.out.command[2],
-            rate,
-            st.stats.overruns,
-            st.stats.missed_deadlines,
-            age(s),
-            age(m),
-            age(g),
-        );
-            for d in st.devices {
-                let h = d.health(st.now_ns);
-                let c = h.link;
-                line.push_str(&format!(
-                " {}: {} ok {} crc {} framing {} decode {} gaps {} dup {} reordered {} late {} resync {} io_errors {} withheld {} |",
-                d.name(),
-                if h.open { "open" } else { "CLOSED" },
-                c.ok,
-                c.crc_errors,
-                c.framing_errors,
-                c.decode_errors,
-                c.gaps,
-                c.duplicates,
-                c.reordered,
-                c.late,
-                c.resyncs,
-                h.io_errors,
-                h.withheld
-            ));
-            }
-            let k = st.controller.counters();
-            line.push_str(&format!(
-                " rejected states {} maps {} goals {}",
-                k.rejected_states, k.rejected_maps, k.rejected_goals
-            ));
-            crate::say(format_args!("{line}"));
+            handoff.publish(Snapshot::capture(st));
         },
     );
+    let printed = printer.finish();
     for d in devices.iter_mut() {
         d.close();
     }
     let written = rec.map(|r| r.finish());
+    let lost = printed.write_errors.load(Ordering::Relaxed);
+    if lost > 0 {
+        // stdout is gone: say it where it may still be read.
+        let _ = writeln!(
+            std::io::stderr(),
+            "status: {lost} status lines lost (stdout closed or failing), {} written",
+            printed.lines.load(Ordering::Relaxed)
+        );
+    }
     crate::say(format_args!(
         "stopped after {} ticks ({} overruns, {} missed deadlines); last mode {:?}; {}",
         stats.ticks,
