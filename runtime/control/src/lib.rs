@@ -23,6 +23,7 @@
 
 pub mod config;
 pub mod controller;
+pub mod guard;
 pub mod messages;
 pub mod observation;
 pub mod recorder;
