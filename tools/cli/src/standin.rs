@@ -184,6 +184,11 @@ pub fn run_loop(
         ctl.counters(),
         last.map(|o| o.mode)
     ));
+    let c = last.map_or([0.0; 3], |o| o.command);
+    guard::say(format_args!(
+        "last command sent ({:+.3}, {:+.3}, {:+.3})",
+        c[0], c[1], c[2]
+    ));
     let written = match finished {
         Ok(n) => n,
         Err(e) => return Err(format!("{}: {e}", log.display())),
