@@ -144,6 +144,8 @@ enum MapFault {
 struct Seen {
     /// (time, velocity, runtime mode) of every command from the runtime.
     commands: Vec<(Instant, [f32; 3], u8)>,
+    /// (time, e-stop) of every Mode packet from the runtime.
+    estops: Vec<(Instant, bool)>,
 }
 
 struct Relay {
@@ -186,14 +188,16 @@ fn start_serial_relay(runtime: Pty, robot: Pty, r: &Relay) -> thread::JoinHandle
                 let mut out = Vec::new();
                 to_robot.push(&buf[..n], |fr| out.push(fr));
                 for fr in out {
-                    watcher.on_bytes(&fr, 0, |_, m| {
-                        if let Message::Command(c) = m {
-                            seen.lock().unwrap().commands.push((
-                                Instant::now(),
-                                c.velocity,
-                                c.runtime_mode,
-                            ));
+                    watcher.on_bytes(&fr, 0, |_, m| match m {
+                        Message::Command(c) => seen.lock().unwrap().commands.push((
+                            Instant::now(),
+                            c.velocity,
+                            c.runtime_mode,
+                        )),
+                        Message::Mode(m) => {
+                            seen.lock().unwrap().estops.push((Instant::now(), m.estop))
                         }
+                        _ => {}
                     });
                     write_fd(&robot.master, &fr);
                 }
@@ -688,6 +692,98 @@ fn the_runtime_drives_the_stubs_over_a_pty_and_udp_and_every_fault_stops_it() {
         "the stub walking again",
         |l| l.contains("LinkLost -> Walk"),
         120,
+    );
+}
+
+const RUNTIME_MODE_FAULT: u8 = 4;
+
+#[test]
+fn e_stop_over_the_link_end_to_end() {
+    let mut rig = Rig::start("estop");
+    let t0 = Instant::now();
+    wait_command(rig.seen(), t0, "Active before the e-stop", 120, active);
+    let pid = rig.runtime().child.id() as libc::pid_t;
+
+    // The operator's e-stop (SIGUSR1 to dreamflow run): the loop latches
+    // Fault with a zero command, the Mode packets carry the e-stop, and
+    // the robot enters EStop.
+    let t = Instant::now();
+    // SAFETY: signalling our own child.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGUSR1) }, 0);
+    wait_command(rig.seen(), t, "a zero command in Fault", 30, |v, m| {
+        *v == [0.0; 3] && m == RUNTIME_MODE_FAULT
+    });
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !rig
+        .seen()
+        .lock()
+        .unwrap()
+        .estops
+        .iter()
+        .any(|(at, e)| *at >= t && *e)
+    {
+        assert!(Instant::now() < deadline, "no Mode packet with the e-stop");
+        thread::sleep(Duration::from_millis(20));
+    }
+    let robot = rig.robot.as_ref().unwrap();
+    let l = robot.wait_line("the robot in EStop", |l| l.contains("-> EStop"), 30);
+    println!("operator e-stop: {l}");
+    let status = rig.runtime().wait_line(
+        "a status line in Fault",
+        |l| l.starts_with("status") && l.contains("mode Fault"),
+        30,
+    );
+    assert!(status.contains("cmd (+0.000, +0.000, +0.000)"), "{status}");
+
+    // Released and reset (SIGUSR2): the robot stands on the runtime's
+    // Stand request, and the loop goes Active again.
+    let t = Instant::now();
+    // SAFETY: as above.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGUSR2) }, 0);
+    robot.wait_line("the robot released", |l| l.contains("EStop -> Stand"), 60);
+    wait_command(rig.seen(), t, "Active after the reset", 120, active);
+
+    // The robot's own e-stop button (stub restarted with --estop-at): the
+    // runtime sees EStop in the state, withdraws the enable: zero command;
+    // released, the robot stands on the Stand request and walks again.
+    let path = rig.robot_path.clone();
+    let pose = format!("127.0.0.1:{}", rig.pose_port);
+    rig.robot.as_mut().unwrap().kill();
+    rig.robot = Some(Proc::spawn(&[
+        "stub",
+        "robot",
+        "--serial",
+        &path,
+        "--pose-to",
+        &pose,
+        "--scenario",
+        "maze-easy",
+        "--seed",
+        "3",
+        "--estop-at",
+        "4",
+        "--estop-release-at",
+        "8",
+    ]));
+    let robot = rig.robot.as_ref().unwrap();
+    robot.wait_line("the button pressed", |l| l.contains("-> EStop"), 60);
+    let t = Instant::now();
+    wait_command(
+        rig.seen(),
+        t,
+        "a zero command under the robot's e-stop",
+        30,
+        zero,
+    );
+    let l = robot.wait_line("the button released", |l| l.contains("EStop -> Stand"), 60);
+    println!("robot e-stop released: {l}");
+    let t = Instant::now();
+    wait_command(
+        rig.seen(),
+        t,
+        "Active after the robot's e-stop",
+        120,
+        active,
     );
 }
 

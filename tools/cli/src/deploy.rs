@@ -10,7 +10,10 @@
 //! frames, a vanished device or a closed stdout are counted (lost status
 //! lines are reported on stderr at the end) or ignored,
 //! and the safe command goes on. SIGINT and SIGTERM stop the loop, which
-//! then sends a last zero command.
+//! then sends a last zero command. SIGUSR1 presses the operator's e-stop
+//! (the loop latches Fault and ramps to zero, the link's Mode packets
+//! carry the e-stop, the robot enters EStop); SIGUSR2 releases it and
+//! resets the fault.
 
 use dreamflow_control::config::Config;
 use dreamflow_control::controller::Controller;
@@ -23,7 +26,7 @@ use dreamflow_core::{Policy, WeightFile};
 use dreamflow_io::can::CanLink;
 use dreamflow_io::maps::{MapFeed, MapSource};
 use dreamflow_io::serial::SerialLink;
-use dreamflow_io::GoalSource;
+use dreamflow_io::{GoalSource, OperatorLatch};
 use dreamflow_testkit::AlignedBuf;
 use std::io::Write;
 use std::path::Path;
@@ -32,9 +35,22 @@ use std::sync::Arc;
 use std::time::Duration;
 
 static STOP: AtomicBool = AtomicBool::new(false);
+/// The operator's e-stop (SIGUSR1 presses it).
+static ESTOP: AtomicBool = AtomicBool::new(false);
+/// A fault reset requested (SIGUSR2: releases the e-stop and resets).
+static RESET: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn on_signal(_: libc::c_int) {
     STOP.store(true, Ordering::Relaxed);
+}
+
+extern "C" fn on_estop(_: libc::c_int) {
+    ESTOP.store(true, Ordering::Relaxed);
+}
+
+extern "C" fn on_reset(_: libc::c_int) {
+    ESTOP.store(false, Ordering::Relaxed);
+    RESET.store(true, Ordering::Relaxed);
 }
 
 fn install_signals() {
@@ -42,6 +58,8 @@ fn install_signals() {
     unsafe {
         libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
         libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGUSR1, on_estop as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGUSR2, on_reset as *const () as libc::sighandler_t);
     }
 }
 
@@ -64,7 +82,9 @@ pub fn run(config: &Path, seconds: Option<f64>) -> Result<(), String> {
     let policy = Policy::new(&file).map_err(|e| format!("io.weights: {}: {e}", wpath.display()))?;
     let geo = policy.config().map;
     let cells = geo.cells();
-    let mut devices: Vec<Box<dyn RobotIo>> = Vec::new();
+    // The operator first: the robot link after it sends the e-stop on the
+    // same tick.
+    let mut devices: Vec<Box<dyn RobotIo>> = vec![Box::new(OperatorLatch::new(&ESTOP, &RESET))];
     let late_us = (cfg.io.late_ms * 1000.0) as u64;
     match (&cfg.io.serial, &cfg.io.can) {
         (Some(p), _) => devices.push(Box::new(SerialLink::new(p, cfg.io.baud, late_us))),

@@ -4,13 +4,15 @@
 //!   It speaks the Go2 link (`docs/robot-link.md`), moves the simulator's
 //!   robot by the commands it receives, and sends the robot state. When
 //!   the runtime's heartbeats cease for `--heartbeat-timeout` it stops the
-//!   robot by itself (mode LinkLost) until they return. With `--pose-to
-//!   ADDR` it also sends its pose (a `DFPS` datagram: magic, x, y, yaw as
-//!   `f32` LE) for `stub maps`, the way odometry feeds elevation mapping.
-//! - `dreamflow stub maps --udp ADDR | --out FILE`: streams the simulator's terrain
-//!   around the robot, as an elevation-mapping node sees it (occluded
-//!   scans fused into a robot-following grid_map), as height-map
-//!   datagrams (`docs/height-map-feed.md`), at `--rate` Hz; or, with
+//!   robot by itself (mode LinkLost) until they return. `--estop-at S`
+//!   (and `--estop-release-at S`) press (release) the robot's own e-stop
+//!   button. With `--pose-to ADDR` it also sends its pose (a `DFPS`
+//!   datagram: magic, x, y, yaw as `f32` LE) for `stub maps`, the way
+//!   odometry feeds elevation mapping.
+//! - `dreamflow stub maps --udp ADDR | --out FILE`: streams the
+//!   simulator's terrain around the robot, as an elevation-mapping node
+//!   sees it (occluded scans fused into a robot-following grid_map), as
+//!   height-map datagrams (`docs/height-map-feed.md`), at `--rate` Hz; or, with
 //!   `--out FILE`, writes one such map of the start's surroundings to a
 //!   file (what `io.map_file` reads) and exits.
 //!
@@ -79,6 +81,14 @@ pub struct RobotArgs {
     /// State rate (Hz).
     #[arg(long, default_value_t = 50.0)]
     pub rate: f64,
+    /// Press the robot's own e-stop button this many seconds after start
+    /// (mode EStop, zero velocity, reported in the state).
+    #[arg(long)]
+    pub estop_at: Option<f64>,
+    /// Release the button at this time (the robot stays in EStop until
+    /// the runtime requests Stand).
+    #[arg(long, requires = "estop_at")]
+    pub estop_release_at: Option<f64>,
     #[command(flatten)]
     pub scenario: ScenarioArgs,
 }
@@ -250,6 +260,14 @@ fn robot(a: &RobotArgs) -> Result<(), String> {
             link.reopen();
         }
         link.poll(&mut side, now, &mut buf);
+        let t = tick as f64 / a.rate;
+        if a.estop_at.is_some_and(|at| t >= at) {
+            if a.estop_release_at.is_some_and(|at| t >= at) {
+                side.release_estop();
+            } else {
+                side.press_estop();
+            }
+        }
         if let Some((old, next)) = side.update(now) {
             crate::say(format_args!(
                 "stub robot: mode {old:?} -> {next:?}{}",
