@@ -21,7 +21,8 @@
 #      pipeline's smoke runs (dreamflow-train part1/part2 --smoke)
 #   8. fuzz smoke runs (nightly + cargo-fuzz): the weight-file parser 30 s,
 #      the scenario-file decoders 20 s, the link's frame decoders and the
-#      height-map datagram decoder 15 s each (executions printed)
+#      height-map datagram decoder 15 s each, the flight-log decoder and the
+#      loop configuration parser 15 s each (executions printed)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 step() { printf '\n==> %s\n' "$*"; }
@@ -86,7 +87,7 @@ rm -rf target/train-smoke
 DREAMFLOW_BIN="$BIN" "$VENV/bin/dreamflow-train" part1 --smoke --out target/train-smoke
 DREAMFLOW_BIN="$BIN" "$VENV/bin/dreamflow-train" part2 --smoke --out target/train-smoke --part1 target/train-smoke/published
 
-step "fuzz smoke runs (weight-file parser 30 s, scenario-file decoders 20 s, link frames 15 s, map datagrams 15 s)"
+step "fuzz smoke runs (weight-file parser 30 s, scenario-file decoders 20 s, link frames 15 s, map datagrams 15 s, flight log 15 s, loop configuration 15 s)"
 if rustup toolchain list | grep -q '^nightly' && command -v cargo-fuzz >/dev/null; then
   corpus=runtime/core/fuzz/corpus/weight_file
   mkdir -p "$corpus"
@@ -101,6 +102,12 @@ if rustup toolchain list | grep -q '^nightly' && command -v cargo-fuzz >/dev/nul
   (cd tools/sim/fuzz && cargo +nightly fuzz run --target-dir "$fuzz_target" map_file -- -max_total_time=20 -max_len=8192 2>&1 | tail -n 5)
   for t in frames map_datagram; do
     (cd runtime/link/fuzz && cargo +nightly fuzz run --target-dir "$fuzz_target" "$t" -- -max_total_time=15 -max_len=2048 2>&1 | tail -n 3)
+  done
+  corpus=runtime/control/fuzz/corpus/config
+  mkdir -p "$corpus" runtime/control/fuzz/corpus/flight_log
+  cp deploy/*.toml "$corpus/"
+  for t in flight_log config; do
+    (cd runtime/control/fuzz && cargo +nightly fuzz run --target-dir "$fuzz_target" "$t" -- -max_total_time=15 -max_len=4096 2>&1 | tail -n 3)
   done
 else
   echo "SKIP: fuzz smoke run needs the nightly toolchain and cargo-fuzz"
