@@ -500,6 +500,26 @@ fn configuration_keys_beyond_range_and_bad_flags_are_one_line_errors() {
         assert!(err.contains("must be"), "{args:?}: {err}");
         assert!(!err.contains("panicked"), "{err}");
     }
+    // Devices as the weight file or the log: refused before any read.
+    for args in [
+        &[
+            "loop",
+            "--seconds",
+            "0.1",
+            "--log",
+            "/tmp/x",
+            "--weights",
+            "/dev/zero",
+        ][..],
+        &["replay", "/dev/zero"],
+        &["replay", "/tmp", "--weights", "/dev/zero"],
+    ] {
+        let out = Command::new(&b).args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(err.contains("not a regular file"), "{args:?}: {err}");
+    }
     // Not a regular file.
     let out = Command::new(&b)
         .args([
