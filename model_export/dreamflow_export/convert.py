@@ -16,8 +16,10 @@ import numpy as np
 
 from . import numpy_ref
 from .checkpoint import CheckpointError
-from .dfw import DTYPES, NETWORKS, DfwError, ModelConfig, Tensor, dequantize, write_dfw
+from .layout import CAPACITY, DTYPES, NETWORKS
 from .quantize import quantize_rows, to_f16
+from .spec import DfwError, ModelConfig, Tensor, dequantize
+from .writer import write_dfw
 
 
 def layer_dtypes(cfg: ModelConfig, default: str, overrides: dict[str, str]) -> dict[str, str]:
@@ -86,8 +88,8 @@ def convert(
         w = np.asarray(weights[name], dtype=np.float32)
         if dt == "int8":
             fan_in = w.shape[1]
-            if fan_in > 1024:
-                raise DfwError(f"{name}: int8 layers take at most 1024 inputs, this one {fan_in}")
+            if fan_in > CAPACITY["int8_input"]:
+                raise DfwError(f"{name}: int8 layers take at most {CAPACITY['int8_input']} inputs, this one {fan_in}")
             q, s = quantize_rows(w)
             t = Tensor("int8", q, s)
         elif dt == "f16":

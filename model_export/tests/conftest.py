@@ -3,6 +3,7 @@ fixture, not trained weights) and the Rust command line."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -27,7 +28,10 @@ def paper_cfg(paper_config_path):
 
 @pytest.fixture(scope="session")
 def dreamflow_bin() -> Path:
-    """The Rust `dreamflow` binary, built once (release)."""
+    """The Rust `dreamflow` binary: `$DREAMFLOW_BIN` if set, else built once (release)."""
+    env = os.environ.get("DREAMFLOW_BIN")
+    if env:
+        return Path(env)
     cargo = shutil.which("cargo")
     if cargo is None:
         pytest.fail("cargo is needed to build the Rust runtime for the parity tests")
