@@ -146,11 +146,14 @@ def merge(base: dict[str, np.ndarray], state: dict[str, np.ndarray]) -> dict[str
 
 def map_keys(state: dict[str, np.ndarray], key_map: KeyMap) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """Renames checkpoint tensors to `{net}.{i}.weight/bias`; also returns
-    the checkpoint key of each renamed tensor (for messages)."""
+    the checkpoint key of each renamed tensor (for messages). Networks the
+    key map does not list are skipped."""
     used: set[str] = set()
     out: dict[str, np.ndarray] = {}
     origin: dict[str, str] = {}
     for net in NETWORKS:
+        if net not in key_map.networks:  # provided elsewhere (a policy source's actor)
+            continue
         i = 0
         for prefix in key_map.networks[net]:
             if f"{prefix}.weight" in state:
@@ -173,3 +176,12 @@ def map_keys(state: dict[str, np.ndarray], key_map: KeyMap) -> tuple[dict[str, n
         if k not in used and not any(fnmatch.fnmatchcase(k, g) for g in key_map.ignore):
             raise CheckpointError(f"unexpected tensor `{k}` (not mapped by the key map and not ignored)")
     return out, origin
+
+
+def without_actor(key_map: KeyMap) -> KeyMap:
+    """`key_map` for a base under a policy source: the actor comes from the
+    source, so the base's actor tensors (under the actor prefixes, or
+    `actor.*`) are ignored."""
+    nets = {k: v for k, v in key_map.networks.items() if k != "actor"}
+    ignore = [*key_map.ignore, "actor.*", *(f"{p}.*" for p in key_map.networks.get("actor", []))]
+    return KeyMap(nets, ignore)

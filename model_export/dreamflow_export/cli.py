@@ -1,8 +1,12 @@
 """`dreamflow-export`: convert, inspect and golden.
 
     dreamflow-export convert CHECKPOINT --config C.toml --out M.dfw [--dtype f32|f16|int8]
-        [--layer-dtype cfm.0=f32 ...] [--key-map K.toml] [--calibration CAL.npz]
-        [--report R.json]
+        [--layer-dtype cfm.0=f32 ...] [--key-map K.toml] [--base BASE.pt] [--calibration CAL.npz]
+        [--report R.json] [--golden G.safetensors] [--runtime DREAMFLOW] [--no-verify]
+
+    CHECKPOINT: a state dict, an rsl_rl checkpoint, a TorchScript policy
+    (exported/policy.pt) or an ONNX policy (policy.onnx); the last two (and
+    rsl_rl checkpoints without --key-map) give the actor, --base the rest.
     dreamflow-export inspect M.dfw
     dreamflow-export golden CHECKPOINT --config C.toml --out G.safetensors [--cases N] [--seed S]
 
@@ -19,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import checkpoint, config, convert
+from . import checkpoint, config, convert, sources
 from .dfw import DfwError, dequantize, read_dfw
 
 
@@ -34,23 +38,60 @@ def _overrides(items: list[str]) -> dict[str, str]:
 
 
 def _load(args) -> tuple:
+    """(configuration, weights, origin, actor source or None)."""
     cfg = config.load(args.config)
     key_map = checkpoint.load_key_map(args.key_map) if args.key_map else checkpoint.DEFAULT_KEY_MAP
-    state = checkpoint.load_state_dict(args.checkpoint)
-    if getattr(args, "base", None):
-        state = checkpoint.merge(checkpoint.load_state_dict(args.base), state)
-    weights, origin = checkpoint.map_keys(state, key_map)
-    return cfg, weights, origin
+    source = sources.detect(args.checkpoint, cfg)
+    if source is not None and source.kind.startswith("rsl_rl") and args.key_map:
+        source = None  # an explicit key map reads the checkpoint as a state dict (as before)
+    if source is None:
+        state = checkpoint.load_state_dict(args.checkpoint)
+        if getattr(args, "base", None):
+            state = checkpoint.merge(checkpoint.load_state_dict(args.base), state)
+        weights, origin = checkpoint.map_keys(state, key_map)
+        return cfg, weights, origin, None
+    source.check_config(cfg)
+    if not getattr(args, "base", None):
+        raise DfwError(
+            f"{args.checkpoint}: a {source.kind} policy holds only the actor; give the other networks "
+            "with --base STATE_DICT (e.g. the part-1 checkpoint)"
+        )
+    base, base_origin = checkpoint.map_keys(checkpoint.load_state_dict(args.base), checkpoint.without_actor(key_map))
+    return cfg, {**base, **source.weights()}, {**base_origin, **source.origin()}, source
 
 
 def cmd_convert(args) -> int:
-    cfg, weights, origin = _load(args)
+    cfg, weights, origin, source = _load(args)
     calib = (
         convert.load_calibration(cfg, args.calibration)
         if args.calibration
         else convert.generated_calibration(cfg, n=args.calibration_samples)
     )
-    result = convert.convert(cfg, weights, args.dtype, _overrides(args.layer_dtype), calib, origin)
+    golden = None
+    if args.golden:
+        from safetensors.numpy import load_file
+
+        golden = load_file(args.golden)
+    try:
+        result = convert.convert(
+            cfg,
+            weights,
+            args.dtype,
+            _overrides(args.layer_dtype),
+            calib,
+            origin,
+            source=source,
+            runtime=args.runtime,
+            golden=golden,
+            no_verify=args.no_verify,
+            verify_cases=args.verify_cases,
+        )
+    except DfwError as e:
+        if getattr(e, "report", None) is not None:
+            print(convert.format_report(e.report))
+            if args.report:
+                convert.write_atomic(args.report, json.dumps(e.report, indent=2).encode())
+        raise
     print(convert.format_report(result.report))
     convert.write_atomic(args.out, result.data)
     if args.report:
@@ -91,7 +132,7 @@ def cmd_inspect(args) -> int:
 def cmd_golden(args) -> int:
     from . import golden
 
-    cfg, weights, origin = _load(args)
+    cfg, weights, origin, _ = _load(args)
     convert.check_weights(cfg, weights, origin)
     model = golden.model_from_weights(cfg, weights)
     vectors = golden.golden(model, n=args.cases, seed=args.seed)
@@ -106,7 +147,10 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dreamflow-export", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
     c = sub.add_parser("convert", help="checkpoint + configuration -> .dfw, with a quantization report")
-    c.add_argument("checkpoint")
+    c.add_argument(
+        "checkpoint",
+        help="state dict (.pt/.safetensors), rsl_rl checkpoint, TorchScript policy (.pt) or ONNX policy (.onnx)",
+    )
     c.add_argument("--config", required=True)
     c.add_argument("--out", required=True)
     c.add_argument("--dtype", default="f32", choices=["f32", "f16", "int8"])
@@ -116,6 +160,10 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("--calibration", help=".npz with raw `map` and `history` arrays")
     c.add_argument("--calibration-samples", type=int, default=256)
     c.add_argument("--report", help="also write the report as JSON")
+    c.add_argument("--golden", help="golden vectors (safetensors) also run through the source and the runtime")
+    c.add_argument("--runtime", help="the Rust `dreamflow` binary for the check (default $DREAMFLOW_BIN, PATH)")
+    c.add_argument("--verify-cases", type=int, default=64, help="generated cases of the runtime check")
+    c.add_argument("--no-verify", action="store_true", help="skip the runtime check (the report says so)")
     c.set_defaults(func=cmd_convert)
     i = sub.add_parser("inspect", help="summary and integrity check of a .dfw file")
     i.add_argument("file")

@@ -74,10 +74,19 @@ def convert(
     overrides: dict[str, str] | None = None,
     calibration: tuple[np.ndarray, np.ndarray] | None = None,
     origin: dict[str, str] | None = None,
+    source=None,
+    runtime: str | Path | None = None,
+    golden: dict[str, np.ndarray] | None = None,
+    no_verify: bool = False,
+    verify_cases: int = 64,
 ) -> Converted:
     """Validates, quantizes and serializes; reports the quantization error.
     `weights` are keyed by weight-file names; `origin` maps them back to the
-    checkpoint's keys for messages."""
+    checkpoint's keys for messages. `source` (a `sources.ActorSource`) is
+    where the actor came from: when it can be executed, the written file is
+    run by the runtime (`runtime`, see `verify.find_runtime`) on generated
+    inputs and on `golden` and compared (`verify.verify`); beyond the
+    tolerance a `verify.VerificationError` is raised (`no_verify` skips)."""
     cfg.validate()
     origin = origin or {}
     check_weights(cfg, weights, origin)
@@ -106,9 +115,55 @@ def convert(
         tensors[bias] = Tensor("f32", np.asarray(weights[bias], dtype=np.float32))
     data = write_dfw(cfg, tensors)
     report = {"model_id": cfg.model_id, "default_dtype": dtype, "layers": layers}
+    report["source"] = source_report(cfg, source)
     if calibration is not None:
         report["stages"] = stage_report(cfg, weights, tensors, dtypes, *calibration)
+    if source is not None and source.forward is not None:
+        if no_verify:
+            report["verification"] = {"ok": None, "skipped": "--no-verify: the runtime's output was not compared"}
+        else:
+            from . import verify as verify_mod
+
+            rt = verify_mod.find_runtime(runtime)
+            v = verify_mod.verify(cfg, data, weights, source, dtypes, rt, golden, n=verify_cases)
+            report["verification"] = v
+            if not v["ok"]:
+                err = verify_mod.VerificationError(
+                    f"the written file does not compute what {source.describe()} computes: {v['failures'][0]}"
+                    + (f" (and {len(v['failures']) - 1} more)" if len(v["failures"]) > 1 else "")
+                )
+                err.report = report
+                raise err
     return Converted(data, tensors, report)
+
+
+def source_report(cfg: ModelConfig, source) -> dict:
+    """Where the networks and their activations come from."""
+    config_acts = {net: [act for _, act in cfg.networks[net]] for net in NETWORKS}
+    if source is None:
+        return {
+            "kind": "state dict",
+            "executable": False,
+            "activations_from": "configuration",
+            "activations": config_acts,
+            "note": "a state dict holds no activations: they come from the configuration, as listed",
+        }
+    out = {
+        "kind": source.kind,
+        "path": source.path,
+        "executable": source.forward is not None,
+        "actor_activations_from": source.activations_from,
+        "activations": config_acts,
+        "notes": list(source.notes),
+    }
+    if source.activations_from == "configuration":
+        out["note"] = "the checkpoint holds no activations: they come from the configuration, as listed"
+    else:
+        out["note"] = (
+            "actor activations read from the graph (they agree with the configuration); "
+            "the other networks' from the configuration"
+        )
+    return out
 
 
 def stage_report(cfg, weights, tensors, dtypes, cond_map, history) -> dict:
@@ -195,6 +250,13 @@ def format_report(report: dict) -> str:
         lines.append(
             f"  {layer['tensor']:<28} {layer['dtype']:<5} {layer['max_abs']:>11.3e} {layer['mean_abs']:>11.3e}"
         )
+    src = report.get("source")
+    if src:
+        lines.append(f"  source: {src['kind']}{' ' + src['path'] if src.get('path') else ''}; {src['note']}")
+        for net, acts in src["activations"].items():
+            lines.append(f"    {net:<16} {', '.join(acts)}")
+        for note in src.get("notes", []):
+            lines.append(f"    {note}")
     if "stages" in report:
         st = report["stages"]
         lines.append(f"  stages vs the float model on {st['samples']} calibration samples:")
@@ -205,4 +267,14 @@ def format_report(report: dict) -> str:
                 extra = f"  cosine min {s['cosine_min']:.6f} mean {s['cosine_mean']:.6f}"
             lines.append(f"    {stage:<7} max |err| {s['max_abs']:.3e}  mean |err| {s['mean_abs']:.3e}{extra}")
         lines.append(f"  max action error: {st['action']['max_abs']:.3e} (m/s or rad/s)")
+    v = report.get("verification")
+    if v is not None:
+        if v.get("skipped"):
+            lines.append(f"  runtime check: NOT RUN ({v['skipped']})")
+        else:
+            from .verify import format_verification
+
+            lines.append(format_verification(v))
+    elif src and not src.get("executable"):
+        lines.append("  runtime check: not applicable (the source cannot be executed)")
     return "\n".join(lines)
