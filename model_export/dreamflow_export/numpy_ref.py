@@ -39,10 +39,17 @@ def _act(name: str, x: np.ndarray) -> np.ndarray:
 
 
 def _fake_quant(x: np.ndarray) -> np.ndarray:
-    """Per-row (per vector) symmetric 15-bit rounding, as the runtime does."""
-    m = np.maximum(np.abs(x).max(axis=-1, keepdims=True), 1e-30)
-    s = m / Q_MAX_ACT
-    return np.rint(np.clip(x / s, -Q_MAX_ACT, Q_MAX_ACT)) * s
+    """Per-row (per vector) symmetric 15-bit rounding, step by step as the
+    runtime's kernels compute it in f32 (docs/weight-file.md, "int8
+    activation rounding"): `s = max(max|x|, 1e-30) / 16383`, `inv = 1 / s`,
+    `clamp(x * inv, -16383, 16383)` rounded half to even; returns `q * s`."""
+    x32 = np.asarray(x, dtype=np.float32)
+    f = np.float32
+    m = np.maximum(np.abs(x32).max(axis=-1, keepdims=True), f(1e-30))
+    s = (m / f(Q_MAX_ACT)).astype(np.float32)
+    inv = (f(1.0) / s).astype(np.float32)
+    q = np.rint(np.clip((x32 * inv).astype(np.float32), -f(Q_MAX_ACT), f(Q_MAX_ACT)))
+    return q.astype(np.float64) * s.astype(np.float64)
 
 
 def dense(layer: Layer, x: np.ndarray) -> np.ndarray:

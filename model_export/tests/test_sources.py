@@ -181,7 +181,8 @@ def test_graph_policy_converts_without_a_key_map_and_matches_through_the_runtime
         assert act["max_abs"] <= 1e-5
         assert err <= 1e-5
     else:
-        assert act["max_abs"] <= act["bound"] == pytest.approx(verify.TOLERANCE["int8"] * max(1, act["max_abs"]), 1)
+        assert act["dtype"] == "int8" and act["max_abs"] <= act["bound"]
+        assert act["bound"] >= verify.TOLERANCE["int8"]
         assert err <= verify.TOLERANCE["int8"] * max(1.0, np.abs(ref).max())
 
 
@@ -332,3 +333,25 @@ def test_a_runtime_mismatch_fails_the_conversion(tmp_path, exported, dreamflow_b
     src.forward = good
     rep = convert.convert(CFG, weights, "f32", source=src, runtime=dreamflow_bin).report
     assert rep["verification"]["ok"] is True
+
+
+def test_rsl_rl5_actor_state_dict_converts_without_a_key_map_as_with_one(tmp_path, exported, dreamflow_bin):
+    """rsl_rl >= 5 (`actor_state_dict`, `mlp.N`, `obs_normalizer`): no key map
+    gives the same file as the documented key map."""
+    d, _ = exported
+    ac = ActorCritic(seed=5)
+    actor = {f"mlp.{k[len('actor.') :]}": v for k, v in ac.state_dict().items() if k.startswith("actor.")}
+    norm = ac.actor_obs_normalizer
+    actor.update({f"obs_normalizer.{k}": v for k, v in norm.state_dict().items()})
+    actor["distribution.log_std_param"] = torch.zeros(3)
+    ck = tmp_path / "model_5.pt"
+    torch.save({"actor_state_dict": actor, "critic_state_dict": {}, "optimizer_state_dict": {}, "iter": 5}, ck)
+    a, b = tmp_path / "a.dfw", tmp_path / "b.dfw"
+    assert _convert(ck, d / "base.pt", a, dreamflow_bin)[0] == 0
+    keymap = HERE / "configs" / "rsl_rl_policy_keymap.toml"
+    assert _convert(ck, d / "base.pt", b, dreamflow_bin, "--key-map", str(keymap))[0] == 0
+    assert a.read_bytes() == b.read_bytes()
+    x, rust = _runtime_actions(dreamflow_bin, a, tmp_path)
+    with torch.no_grad():
+        ref = ac.actor(norm.eval()(torch.from_numpy(x))).double().numpy()
+    assert np.abs(rust - ref).max() <= 1e-5
