@@ -306,10 +306,17 @@ def from_onnx(path: str | Path) -> ActorSource:
         src.notes.append("onnxruntime not installed: the ONNX graph is not executed")
         return src
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    name = sess.get_inputs()[0].name
+    inp = sess.get_inputs()[0]
+    # Isaac Lab exports without dynamic axes: a fixed batch of 1 is run row by row.
+    fixed_batch = bool(inp.shape) and isinstance(inp.shape[0], int)
 
     def forward(x: np.ndarray) -> np.ndarray:
-        return np.asarray(sess.run(None, {name: np.ascontiguousarray(x, dtype=np.float32)})[0])
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        if fixed_batch:
+            n = inp.shape[0]
+            rows = [sess.run(None, {inp.name: x[i : i + n]})[0] for i in range(0, len(x), n)]
+            return np.concatenate(rows)
+        return np.asarray(sess.run(None, {inp.name: x})[0])
 
     src.forward = forward
     return src

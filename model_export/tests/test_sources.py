@@ -93,7 +93,8 @@ def exported(tmp_path_factory):
         str(d / "policy.onnx"),
         input_names=["obs"],
         output_names=["actions"],
-        dynamic_axes={"obs": {0: "n"}},
+        dynamic_axes={},  # as Isaac Lab's exporter: a fixed batch of 1
+        opset_version=18,
         dynamo=False,
     )
     torch.save(
