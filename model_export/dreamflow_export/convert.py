@@ -125,11 +125,11 @@ def convert(
             from . import verify as verify_mod
 
             rt = verify_mod.find_runtime(runtime)
-            v = verify_mod.verify(cfg, data, weights, source, dtypes, rt, golden, n=verify_cases)
+            v = verify_mod.verify(cfg, data, weights, tensors, source, dtypes, rt, golden, n=verify_cases)
             report["verification"] = v
             if not v["ok"]:
                 err = verify_mod.VerificationError(
-                    f"the written file does not compute what {source.describe()} computes: {v['failures'][0]}"
+                    f"runtime check failed: {v['failures'][0]}"
                     + (f" (and {len(v['failures']) - 1} more)" if len(v["failures"]) > 1 else "")
                 )
                 err.report = report

@@ -183,6 +183,9 @@ def test_graph_policy_converts_without_a_key_map_and_matches_through_the_runtime
         assert err <= 1e-5
     else:
         assert act["dtype"] == "int8" and act["max_abs"] <= act["bound"]
+        for stage in ("z_e", "c", "z_hat", "action"):
+            row = v["sets"]["generated"][stage]
+            assert row["file_ok"] and row["file_max_abs"] <= verify.FILE_TOLERANCE["int8"], (stage, row)
         assert act["bound"] >= verify.TOLERANCE["int8"]
         assert err <= verify.TOLERANCE["int8"] * max(1.0, np.abs(ref).max())
 
@@ -326,10 +329,8 @@ def test_a_runtime_mismatch_fails_the_conversion(tmp_path, exported, dreamflow_b
     good = src.forward
     src.forward = lambda x: good(x) + 1e-4
     weights = {**_base_weights(), **src.weights()}
-    weights = {k: v for k, v in weights.items()}
-    with pytest.raises(
-        verify.VerificationError, match=r"generated action: max \|err\| 1\.0\d*e-04 > 1\.\d+e-05 \(f32\)"
-    ):
+    mismatch = r"runtime check failed: generated action: max \|err\| 1\.0\d*e-04 > 1\.\d+e-05 \(f32\) vs source"
+    with pytest.raises(verify.VerificationError, match=mismatch):
         convert.convert(CFG, weights, "f32", source=src, runtime=dreamflow_bin)
     src.forward = good
     rep = convert.convert(CFG, weights, "f32", source=src, runtime=dreamflow_bin).report
