@@ -428,11 +428,20 @@ def from_rsl_rl(obj: dict, label: str) -> ActorSource:
     layers = _linear_chain(state, "actor.", label)
     notes = []
     norm = None
+
+    def std_of(d: dict, prefix: str) -> np.ndarray:
+        if f"{prefix}_std" in d:
+            return np.asarray(d[f"{prefix}_std"], np.float64)
+        if f"{prefix}_var" in d:
+            return np.sqrt(np.asarray(d[f"{prefix}_var"], np.float64))
+        raise SourceError(f"{label}: normalizer `{prefix}_mean` without `_std` or `_var`")
+
     if "actor_obs_normalizer._mean" in state:
-        norm = (state["actor_obs_normalizer._mean"], state["actor_obs_normalizer._std"], "actor_obs_normalizer")
+        p = "actor_obs_normalizer."
+        norm = (state[p + "_mean"], std_of(state, p), "actor_obs_normalizer")
     elif isinstance(obj.get("obs_norm_state_dict"), dict):
-        n = obj["obs_norm_state_dict"]
-        norm = (n["_mean"].double().numpy(), n["_std"].double().numpy(), "obs_norm_state_dict")
+        n = {k: v.detach().cpu().double().numpy() for k, v in obj["obs_norm_state_dict"].items()}
+        norm = (n["_mean"], std_of(n, ""), "obs_norm_state_dict")
     if norm is not None:
         layers[0].weight, layers[0].bias = _fold_normalizer(layers[0].weight, layers[0].bias, norm[0], norm[1])
         notes.append(f"{norm[2]} ((x - mean) / (std + {RSL_RL_NORMALIZER_EPS})) folded into `actor.0`")

@@ -357,3 +357,25 @@ def test_rsl_rl5_actor_state_dict_converts_without_a_key_map_as_with_one(tmp_pat
     with torch.no_grad():
         ref = ac.actor(norm.eval()(torch.from_numpy(x))).double().numpy()
     assert np.abs(rust - ref).max() <= 1e-5
+
+
+def test_rsl_rl_normalizer_forms_fold_alike():
+    """`actor_obs_normalizer` with `_std`, with only `_var`, and rsl_rl 2's
+    top-level `obs_norm_state_dict` give the same actor."""
+    ac = ActorCritic(seed=7)
+    sd = ac.state_dict()
+    ref = sources.from_rsl_rl({"model_state_dict": sd}, "a").layers[0]
+    no_std = {k: v for k, v in sd.items() if k != "actor_obs_normalizer._std"}
+    var_only = sources.from_rsl_rl({"model_state_dict": no_std}, "b").layers[0]
+    plain = {k: v for k, v in sd.items() if not k.startswith("actor_obs_normalizer.")}
+    legacy = sources.from_rsl_rl(
+        {"model_state_dict": plain, "obs_norm_state_dict": ac.actor_obs_normalizer.state_dict()}, "c"
+    ).layers[0]
+    for other in (var_only, legacy):
+        np.testing.assert_allclose(other.weight, ref.weight, rtol=1e-5)
+        np.testing.assert_allclose(other.bias, ref.bias, rtol=1e-5, atol=1e-6)
+    x = np.random.default_rng(0).standard_normal((4, WIDTH))
+    norm = ac.actor_obs_normalizer.eval()
+    with torch.no_grad():
+        want = ac.actor[0](norm(torch.from_numpy(x).float())).double().numpy()
+    np.testing.assert_allclose(x @ ref.weight.T + ref.bias, want, atol=1e-5)
