@@ -379,3 +379,57 @@ def test_rsl_rl_normalizer_forms_fold_alike():
     with torch.no_grad():
         want = ac.actor[0](norm(torch.from_numpy(x).float())).double().numpy()
     np.testing.assert_allclose(x @ ref.weight.T + ref.bias, want, atol=1e-5)
+
+
+def test_silu_and_tanh_graph_converts_and_matches_through_the_runtime(tmp_path, exported, dreamflow_bin):
+    """SiLU (exported as x * sigmoid(x)) hidden layers and a tanh head, with
+    a matching configuration, pass the runtime check in f32 and int8."""
+    d, _ = exported
+
+    class Net(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.net = nn.Sequential(
+                nn.Linear(WIDTH, 256), nn.SiLU(), nn.Linear(256, 128), nn.ReLU(), nn.Linear(128, 3), nn.Tanh()
+            )
+
+        def forward(self, x):
+            return self.net(x)
+
+    torch.manual_seed(2)
+    path = tmp_path / "silu.onnx"
+    torch.onnx.export(Net().eval(), (torch.zeros(1, WIDTH),), str(path), dynamo=False)
+    cfg = _config_with_actor(tmp_path, [[256, "silu"], [128, "relu"], [3, "tanh"]])
+    for dtype in ("f32", "int8"):
+        code, rep = _convert(
+            path, d / "base.pt", tmp_path / f"silu-{dtype}.dfw", dreamflow_bin, "--dtype", dtype, config=cfg
+        )
+        assert code == 0 and rep["verification"]["ok"] is True
+        if dtype == "f32":
+            assert rep["verification"]["sets"]["generated"]["action"]["max_abs"] <= 1e-5
+
+
+def test_a_runtime_that_differs_from_the_file_fails_the_conversion(tmp_path, exported, dreamflow_bin, capsys):
+    """A runtime whose `z_e` is off by 1e-3 (a wrapper around the real one)
+    fails the check, naming the stage; no file is written."""
+    import sys
+
+    d, _ = exported
+    fake = tmp_path / "fake-dreamflow"
+    fake.write_text(
+        f"#!{sys.executable}\n"
+        "import subprocess, sys\n"
+        "from safetensors.numpy import load_file, save_file\n"
+        f"subprocess.run([{str(dreamflow_bin)!r}, *sys.argv[1:]], check=True, capture_output=True)\n"
+        "out = sys.argv[sys.argv.index('--out') + 1]\n"
+        "t = load_file(out)\n"
+        "t['z_e'] = t['z_e'] + 1e-3\n"
+        "save_file(t, out)\n"
+    )
+    fake.chmod(0o755)
+    out = tmp_path / "x.dfw"
+    code, rep = _convert(d / "policy.onnx", d / "base.pt", out, fake)
+    err = capsys.readouterr().err
+    assert code == 1 and "runtime check failed: generated z_e: max |err| 1.0" in err, err
+    assert not out.exists()
+    assert rep["verification"]["sets"]["generated"]["z_e"]["file_ok"] is False  # the report is still written
