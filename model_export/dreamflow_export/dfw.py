@@ -34,6 +34,7 @@ from .spec import DfwError, ModelConfig, ObsTerm, Tensor, dequantize
 from .writer import config_bytes, write_dfw
 
 VERSION = (VERSION_MAJOR, VERSION_MINOR)
+_parse_config = parse_config  # the name before the split
 ENTRY_LEN = TENSOR_ENTRY_LEN
 ALIGN = DATA_ALIGN
 
