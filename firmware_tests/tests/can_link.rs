@@ -9,7 +9,9 @@
 //! reordered segments, and duplicated and reordered packets, are rejected
 //! and counted; heartbeats that cease stop the robot (LinkLost, zero
 //! velocity) and it walks again when they return; the robot's e-stop
-//! holds the runtime out of motion.
+//! holds the runtime out of motion. Where vcan0 exists, the processes
+//! too: `dreamflow run` with `io.can = "vcan0"` and `dreamflow stub robot
+//! --can vcan0` until Active.
 
 use dreamflow_control::controller::StepOutput;
 use dreamflow_control::messages::StepInputs;
@@ -416,6 +418,9 @@ fn can_link_reopens_after_the_bus_fails() {
     assert!(h.open && h.reopens == 1, "{h:?}");
 }
 
+/// The vcan0 tests take turns: frames of one would disturb the other.
+static VCAN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Whether `vcan0` exists, creating it (as root, with the vcan module)
 /// where it can.
 fn vcan0() -> bool {
@@ -439,6 +444,7 @@ fn vcan0() -> bool {
 #[test]
 fn can_link_on_socketcan_vcan0() {
     use dreamflow_io::can::SocketCanBus;
+    let _turn = VCAN.lock().unwrap_or_else(|e| e.into_inner());
     if !vcan0() || SocketCanBus::open("vcan0").is_err() {
         let msg = "SKIPPED: no vcan0 on this kernel (can_link_on_socketcan_vcan0; \
                    `ip link add dev vcan0 type vcan` needs the vcan module)";
@@ -451,4 +457,114 @@ fn can_link_on_socketcan_vcan0() {
         Some(Duration::from_millis(3)),
         "SocketCAN vcan0",
     );
+}
+
+fn bin() -> std::path::PathBuf {
+    if let Ok(p) = std::env::var("DREAMFLOW_BIN") {
+        return p.into();
+    }
+    let exe = std::env::current_exe().unwrap();
+    let p = exe.parent().unwrap().parent().unwrap().join("dreamflow");
+    if !p.exists() {
+        let status = std::process::Command::new(env!("CARGO"))
+            .args(["build", "-p", "dreamflow-cli"])
+            .status()
+            .unwrap();
+        assert!(status.success());
+    }
+    p
+}
+
+/// The processes over SocketCAN: `dreamflow stub robot --can vcan0` and
+/// `dreamflow run` with `io.can = "vcan0"` (the map from a file) until
+/// the loop is Active and the stub walks. Skipped, and said so, without
+/// vcan0.
+#[cfg(target_os = "linux")]
+#[test]
+fn dreamflow_run_and_the_stub_robot_over_vcan0() {
+    use dreamflow_io::can::SocketCanBus;
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    use std::sync::Mutex;
+    use std::time::Instant;
+    let _turn = VCAN.lock().unwrap_or_else(|e| e.into_inner());
+    if !vcan0() || SocketCanBus::open("vcan0").is_err() {
+        let msg = "SKIPPED: no vcan0 on this kernel (dreamflow_run_and_the_stub_robot_over_vcan0)";
+        eprintln!("{msg}");
+        println!("{msg}");
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("dreamflow-vcan-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let weights = dir.join("w.dfw").display().to_string();
+    let map = dir.join("map.dfhm").display().to_string();
+    for args in [
+        &["fixture", "--dtype", "int8", "--out", &weights][..],
+        &["stub", "maps", "--out", &map, "--size", "80", "--seed", "3"][..],
+    ] {
+        let out = Command::new(bin()).args(args).output().unwrap();
+        assert!(out.status.success(), "{args:?}: {out:?}");
+    }
+    let cfg = dir.join("c.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[io]\nweights = {weights:?}\ncan = \"vcan0\"\nmap_file = {map:?}\n[goal]\nposition = [1.0, 5.5]\n[operator]\nenable = true\n"
+        ),
+    )
+    .unwrap();
+    let spawn = |args: &[&str]| {
+        let mut c = Command::new(bin())
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let lines = Arc::new(Mutex::new(Vec::<String>::new()));
+        let l = lines.clone();
+        let out = c.stdout.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                l.lock().unwrap().push(line);
+            }
+        });
+        (c, lines)
+    };
+    let (mut robot, robot_lines) = spawn(&[
+        "stub",
+        "robot",
+        "--can",
+        "vcan0",
+        "--scenario",
+        "maze-easy",
+        "--seed",
+        "3",
+    ]);
+    let cfg = cfg.display().to_string();
+    let (mut runtime, runtime_lines) = spawn(&["run", "--config", &cfg, "--seconds", "120"]);
+    let wait = |lines: &Mutex<Vec<String>>, what: &str, pred: &dyn Fn(&str) -> bool| {
+        let t0 = Instant::now();
+        loop {
+            if let Some(l) = lines.lock().unwrap().iter().find(|l| pred(l)) {
+                return l.clone();
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(90),
+                "timed out waiting for {what}: {:?}",
+                lines.lock().unwrap()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    let status = wait(&runtime_lines, "Active over vcan0", &|l| {
+        l.starts_with("status") && l.contains("mode Active")
+    });
+    assert!(status.contains("can vcan0: open"), "{status}");
+    wait(&robot_lines, "the stub walking", &|l| l.contains("-> Walk"));
+    println!("over vcan0: {status}");
+    let _ = runtime.kill();
+    let _ = robot.kill();
+    let _ = runtime.wait();
+    let _ = robot.wait();
+    let _ = std::fs::remove_dir_all(&dir);
 }
