@@ -148,3 +148,34 @@ CAPACITY = {
     "obs_terms": capacity.MAX_OBS_TERMS,
     "int8_input": capacity.MAX_INT8_INPUT,
 }
+
+#: Plausible ranges of the floating-point configuration fields, by the Rust
+#: field name: `(min, min_open, max, text)`; `max` is always included. The
+#: twin of `weight_file::config::ranges` (pinned by `tests/test_layout_pin.py`);
+#: the runtime refuses a file with a value outside them, so the exporter does too.
+RANGES = {
+    "tau_max_period": (1.0, False, 1.0e5, "[1, 100000]"),
+    "map_resolution": (0.01, False, 1.0, "[0.01, 1] m"),
+    "map_center_x": (-10.0, False, 10.0, "[-10, 10] m"),
+    "map_center_y": (-10.0, False, 10.0, "[-10, 10] m"),
+    "unknown_fill": (-10.0, False, 10.0, "[-10, 10] m"),
+    "height_clip_lo": (-10.0, False, 10.0, "[-10, 10] m"),
+    "height_clip_hi": (-10.0, False, 10.0, "[-10, 10] m"),
+    "height_scale": (-100.0, False, 100.0, "[-100, 100]"),
+    "action_scale": (0.0, True, 10.0, "(0, 10]"),
+    "obs_term.scale": (-1000.0, False, 1000.0, "[-1000, 1000]"),
+    "obs_term.clip": (0.0, True, 1000.0, "(0, 1000]"),
+}
+
+
+def in_range(field: str, value: float) -> bool:
+    """Whether `value` is finite and within `RANGES[field]`, compared as the
+    runtime does: in f32."""
+    import numpy as np
+
+    lo, lo_open, hi, _ = RANGES[field]
+    if not np.isfinite(value) or abs(float(value)) > float(np.finfo(np.float32).max):
+        return False
+    v = np.float32(value)
+    above = v > np.float32(lo) if lo_open else v >= np.float32(lo)
+    return bool(above and v <= np.float32(hi))

@@ -8,7 +8,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .layout import ACTIVATIONS, ACTOR_INPUTS, CAPACITY, MODEL_ID_LEN, NETWORKS, OBS_TERMS, TAU_ENCODINGS, capacity
+from .layout import (
+    ACTIVATIONS,
+    ACTOR_INPUTS,
+    CAPACITY,
+    MODEL_ID_LEN,
+    NETWORKS,
+    OBS_TERMS,
+    RANGES,
+    TAU_ENCODINGS,
+    capacity,
+    in_range,
+)
 
 
 class DfwError(ValueError):
@@ -102,6 +113,15 @@ class ModelConfig:
             if not cond:
                 raise DfwError(f"{key}: {msg}")
 
+        def ranged(value: float, key: str, field: str) -> None:
+            # Finite and within the runtime's plausible range (layout.RANGES).
+            need(bool(np.isfinite(value)), key, f"must be finite, got {value!r}")
+            need(
+                in_range(field, value),
+                key,
+                f"{value!r} is outside its range {RANGES[field][3]} (the runtime's `{field}`)",
+            )
+
         def dim(value: int, key: str, cap: str) -> None:
             need(isinstance(value, int) and value >= 1, key, f"must be a positive integer, got {value!r}")
             need(value <= CAPACITY[cap], key, f"{value} exceeds the runtime capacity {CAPACITY[cap]}")
@@ -121,26 +141,30 @@ class ModelConfig:
         else:
             dim(self.tau_dim, "tau.dim", "tau_dim")
             need(self.tau_dim % 2 == 0, "tau.dim", "must be even for the sinusoidal encoding")
-            need(np.isfinite(self.tau_max_period) and self.tau_max_period > 0, "tau.max_period", "must be > 0")
+            ranged(self.tau_max_period, "tau.max_period", "tau_max_period")
         need(self.actor_input in ACTOR_INPUTS, "actor.input", f"one of {sorted(ACTOR_INPUTS)}")
         need(len(self.action_scale) == 3, "actor.action_scale", "three values")
         for v in self.action_scale:
-            need(np.isfinite(v) and v > 0, "actor.action_scale", "values must be finite and > 0")
+            ranged(v, "actor.action_scale", "action_scale")
         dim(self.map_rows, "map.rows", "map_cells")
         dim(self.map_cols, "map.cols", "map_cells")
         need(self.map_cells <= CAPACITY["map_cells"], "map", f"rows*cols exceeds {CAPACITY['map_cells']}")
-        need(np.isfinite(self.map_resolution) and self.map_resolution > 0, "map.resolution", "must be > 0")
+        ranged(self.map_resolution, "map.resolution", "map_resolution")
         need(self.unknown_policy == "fill", "map.unknown", "only 'fill' is defined")
-        for key, v in [("map.unknown_fill", self.unknown_fill), ("map.scale", self.height_scale)]:
-            need(bool(np.isfinite(v)), key, "must be finite")
-        need(all(np.isfinite(self.map_center)) and len(self.map_center) == 2, "map.center", "two finite values")
+        ranged(self.unknown_fill, "map.unknown_fill", "unknown_fill")
+        ranged(self.height_scale, "map.scale", "height_scale")
+        need(len(self.map_center) == 2, "map.center", "two finite values")
+        ranged(self.map_center[0], "map.center[0]", "map_center_x")
+        ranged(self.map_center[1], "map.center[1]", "map_center_y")
         lo, hi = self.height_clip
-        need(bool(np.isfinite(lo) and np.isfinite(hi) and lo < hi), "map.clip", "finite [lo, hi] with lo < hi")
+        ranged(lo, "map.clip[0]", "height_clip_lo")
+        ranged(hi, "map.clip[1]", "height_clip_hi")
+        need(bool(np.float32(lo) < np.float32(hi)), "map.clip", "finite [lo, hi] with lo < hi")
         need(1 <= len(self.obs_terms) <= CAPACITY["obs_terms"], "observation", f"1 to {CAPACITY['obs_terms']} terms")
         for k, t in enumerate(self.obs_terms):
             need(t.term in OBS_TERMS, f"observation[{k}].term", f"unknown term {t.term!r}")
-            need(bool(np.isfinite(t.scale)), f"observation[{k}].scale", "must be finite")
-            need(bool(np.isfinite(t.clip) and t.clip > 0), f"observation[{k}].clip", "must be > 0")
+            ranged(t.scale, f"observation[{k}].scale", "obs_term.scale")
+            ranged(t.clip, f"observation[{k}].clip", "obs_term.clip")
         need(self.obs_dim <= CAPACITY["obs_dim"], "observation", f"total width exceeds {CAPACITY['obs_dim']}")
         need(
             self.obs_dim * self.history_len <= CAPACITY["history_input"],

@@ -104,7 +104,7 @@ def test_f16_overflow(tmp_path, state, paper_config_path, capsys):
         (lambda t: t.replace("clip = [-1.0, 1.0]", "clip = [1.0, -1.0]"), r"map\.clip"),
         (lambda t: t.replace('model_id = "dreamflow-go2-paper"', 'model_id = "x"\nbogus = 1'), r"bogus: unknown key"),
         (lambda t: t.replace("dim = 1", "dim = 2"), r"tau\.dim: must be 1 for the scalar encoding"),
-        (lambda t: t.replace("resolution = 0.1", "resolution = 0.0"), r"map\.resolution: must be > 0"),
+        (lambda t: t.replace("resolution = 0.1", "resolution = 0.0"), r"map\.resolution: 0\.0 is outside its range"),
     ],
 )
 def test_inconsistent_configuration(tmp_path, state, paper_config_path, capsys, edit, pattern):

@@ -156,6 +156,16 @@ pub enum LoadError {
         /// The value found.
         value: u64,
     },
+    /// A configuration value is finite but outside its plausible range
+    /// (`docs/weight-file.md`, "Plausible ranges").
+    OutOfRange {
+        /// Field name, as in `docs/weight-file.md`.
+        field: &'static str,
+        /// The value found, as `f32::to_bits` (see [`LoadError::value`]).
+        bits: u32,
+        /// The accepted range with its unit, for example `[0.01, 1] m`.
+        range: &'static str,
+    },
     /// A configuration value exceeds a compile-time capacity.
     CapacityExceeded {
         /// What overflowed, as in `docs/weight-file.md`.
@@ -230,6 +240,16 @@ pub enum LoadError {
     },
 }
 
+impl LoadError {
+    /// The out-of-range value of [`LoadError::OutOfRange`], if that is the error.
+    pub fn value(&self) -> Option<f32> {
+        match *self {
+            Self::OutOfRange { bits, .. } => Some(f32::from_bits(bits)),
+            _ => None,
+        }
+    }
+}
+
 impl fmt::Display for LoadError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
@@ -254,6 +274,11 @@ impl fmt::Display for LoadError {
             Self::InvalidField { field, value } => {
                 write!(f, "invalid value {value} for field `{field}`")
             }
+            Self::OutOfRange { field, bits, range } => write!(
+                f,
+                "field `{field}` = {} is outside its range {range}",
+                f32::from_bits(bits)
+            ),
             Self::CapacityExceeded { what, value, max } => {
                 write!(f, "{what} = {value} exceeds the runtime capacity {max}")
             }

@@ -401,3 +401,89 @@ proptest! {
         let _ = load(&b[..n]);
     }
 }
+
+#[test]
+fn configuration_values_outside_their_plausible_range_are_refused() {
+    use dreamflow_core::weight_file::config::{ranges, FloatRange};
+    let c = HEADER_LEN;
+    let obs = coff::OBS_TERMS;
+    let cases: [(usize, FloatRange); 13] = [
+        (coff::TAU_MAX_PERIOD, ranges::TAU_MAX_PERIOD),
+        (coff::MAP_RESOLUTION, ranges::MAP_RESOLUTION),
+        (coff::MAP_CENTER_X, ranges::MAP_CENTER_X),
+        (coff::MAP_CENTER_Y, ranges::MAP_CENTER_Y),
+        (coff::UNKNOWN_FILL, ranges::UNKNOWN_FILL),
+        (coff::HEIGHT_CLIP_LO, ranges::HEIGHT_CLIP_LO),
+        (coff::HEIGHT_CLIP_HI, ranges::HEIGHT_CLIP_HI),
+        (coff::HEIGHT_SCALE, ranges::HEIGHT_SCALE),
+        (coff::ACTION_SCALE, ranges::ACTION_SCALE),
+        (coff::ACTION_SCALE + 8, ranges::ACTION_SCALE),
+        (obs + 4, ranges::OBS_SCALE),
+        (obs + 8, ranges::OBS_CLIP),
+        (obs + coff::OBS_TERM_LEN + 8, ranges::OBS_CLIP),
+    ];
+    let set =
+        |at: usize, v: f32| edited(|b| b[c + at..c + at + 4].copy_from_slice(&v.to_le_bytes()));
+    for (at, r) in cases {
+        let span = r.max - r.min;
+        let mut outside = vec![r.max + span * 0.01, r.min - span * 0.01, 1e30, -1e30];
+        if r.min_open {
+            outside.push(r.min);
+        }
+        for v in outside {
+            let err = set(at, v).unwrap_err();
+            assert_eq!(
+                err,
+                LoadError::OutOfRange {
+                    field: r.field,
+                    bits: v.to_bits(),
+                    range: r.text
+                },
+                "{} = {v}",
+                r.field
+            );
+            assert_eq!(err.value(), Some(v));
+            let line = err.to_string();
+            assert!(
+                line.contains(r.field) && line.contains(r.text) && !line.contains('\n'),
+                "{line}"
+            );
+        }
+        // The bounds themselves load (clip_lo's upper bound and clip_hi's
+        // lower bound would break lo < hi: those are the ordering check's).
+        let mut inside = vec![r.max];
+        if !r.min_open {
+            inside.push(r.min);
+        }
+        for v in inside {
+            let res = set(at, v);
+            match (r.field, res) {
+                ("height_clip_lo", Err(LoadError::InvalidField { field, .. }))
+                | ("height_clip_hi", Err(LoadError::InvalidField { field, .. }))
+                    if field == "height_clip_hi" => {}
+                (_, res) => res.unwrap_or_else(|e| panic!("{} = {v}: {e}", r.field)),
+            }
+        }
+    }
+    // Non-finite values stay `InvalidField`, before the range.
+    let err = set(coff::ACTION_SCALE, f32::INFINITY).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            LoadError::InvalidField {
+                field: "action_scale",
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    assert_eq!(ranges::ALL.len(), 11);
+}
+
+#[test]
+fn the_shipped_fixtures_are_within_the_ranges() {
+    for spec in [small_spec(1), paper_spec(1)] {
+        let b = FloatModel::seeded(spec, 1).to_dfw(Dtype::F32);
+        load(&b).unwrap();
+    }
+}

@@ -12,6 +12,114 @@ use super::layout::{
 use crate::capacity::*;
 use crate::error::LoadError;
 
+/// The plausible range of one floating-point configuration field. Values
+/// outside it are refused at load with [`LoadError::OutOfRange`] naming the
+/// field and [`FloatRange::text`]; non-finite values are refused before
+/// that with [`LoadError::InvalidField`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FloatRange {
+    /// Field name, as in `docs/weight-file.md`.
+    pub field: &'static str,
+    /// Lower bound.
+    pub min: f32,
+    /// Whether the lower bound itself is excluded (`(min, max]`).
+    pub min_open: bool,
+    /// Upper bound (always included).
+    pub max: f32,
+    /// The range as printed in errors and documented, with its unit.
+    pub text: &'static str,
+}
+
+impl FloatRange {
+    /// Whether `v` lies in the range (false for NaN).
+    pub fn contains(&self, v: f32) -> bool {
+        let above = if self.min_open {
+            v > self.min
+        } else {
+            v >= self.min
+        };
+        above && v <= self.max
+    }
+
+    fn check(&self, v: f32) -> Result<f32, LoadError> {
+        if self.contains(v) {
+            Ok(v)
+        } else {
+            Err(LoadError::OutOfRange {
+                field: self.field,
+                bits: v.to_bits(),
+                range: self.text,
+            })
+        }
+    }
+}
+
+const fn closed(field: &'static str, min: f32, max: f32, text: &'static str) -> FloatRange {
+    FloatRange {
+        field,
+        min,
+        min_open: false,
+        max,
+        text,
+    }
+}
+
+const fn open_min(field: &'static str, min: f32, max: f32, text: &'static str) -> FloatRange {
+    FloatRange {
+        field,
+        min,
+        min_open: true,
+        max,
+        text,
+    }
+}
+
+/// Plausible ranges of the floating-point configuration fields, checked by
+/// [`ModelConfig::parse`] and mirrored by the exporter
+/// (`model_export/dreamflow_export/layout.py`, `RANGES`). Integer fields
+/// (dimensions, map rows and columns) are bounded by the capacities.
+pub mod ranges {
+    use super::{closed, open_min, FloatRange};
+
+    /// Sinusoidal tau encoding: the longest period.
+    pub const TAU_MAX_PERIOD: FloatRange = closed("tau_max_period", 1.0, 1.0e5, "[1, 100000]");
+    /// Cell size.
+    pub const MAP_RESOLUTION: FloatRange = closed("map_resolution", 0.01, 1.0, "[0.01, 1] m");
+    /// Map centre, x, in the robot frame.
+    pub const MAP_CENTER_X: FloatRange = closed("map_center_x", -10.0, 10.0, "[-10, 10] m");
+    /// Map centre, y, in the robot frame.
+    pub const MAP_CENTER_Y: FloatRange = closed("map_center_y", -10.0, 10.0, "[-10, 10] m");
+    /// Height given to unknown cells.
+    pub const UNKNOWN_FILL: FloatRange = closed("unknown_fill", -10.0, 10.0, "[-10, 10] m");
+    /// Lower height clip.
+    pub const HEIGHT_CLIP_LO: FloatRange = closed("height_clip_lo", -10.0, 10.0, "[-10, 10] m");
+    /// Upper height clip (also above `height_clip_lo`).
+    pub const HEIGHT_CLIP_HI: FloatRange = closed("height_clip_hi", -10.0, 10.0, "[-10, 10] m");
+    /// Multiplier of the clipped heights.
+    pub const HEIGHT_SCALE: FloatRange = closed("height_scale", -100.0, 100.0, "[-100, 100]");
+    /// Each component of the actor-output scale.
+    pub const ACTION_SCALE: FloatRange = open_min("action_scale", 0.0, 10.0, "(0, 10]");
+    /// An observation term's multiplier.
+    pub const OBS_SCALE: FloatRange = closed("obs_term.scale", -1000.0, 1000.0, "[-1000, 1000]");
+    /// An observation term's symmetric clip.
+    pub const OBS_CLIP: FloatRange = open_min("obs_term.clip", 0.0, 1000.0, "(0, 1000]");
+
+    /// Every range, in configuration-block order.
+    pub const ALL: [FloatRange; 11] = [
+        TAU_MAX_PERIOD,
+        MAP_RESOLUTION,
+        MAP_CENTER_X,
+        MAP_CENTER_Y,
+        UNKNOWN_FILL,
+        HEIGHT_CLIP_LO,
+        HEIGHT_CLIP_HI,
+        HEIGHT_SCALE,
+        ACTION_SCALE,
+        OBS_SCALE,
+        OBS_CLIP,
+    ];
+}
+
 /// One observation term: `o = clamp(raw * scale, -clip, clip)` per element.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ObsTerm {
@@ -208,17 +316,10 @@ impl ModelConfig {
                 })
             }
         };
-        let positive = |field: &'static str, at: usize| -> Result<f32, LoadError> {
-            let v = finite(field, at)?;
-            if v > 0.0 {
-                Ok(v)
-            } else {
-                Err(LoadError::InvalidField {
-                    field,
-                    value: v.to_bits() as u64,
-                })
-            }
-        };
+        // Finite first (`InvalidField`), then within its plausible range
+        // (`OutOfRange`).
+        let ranged =
+            |r: &FloatRange, at: usize| -> Result<f32, LoadError> { r.check(finite(r.field, at)?) };
 
         let latent_dim = dim("latent_dim", off::LATENT_DIM, MAX_LATENT)?;
         let context_dim = dim("context_dim", off::CONTEXT_DIM, MAX_CONTEXT)?;
@@ -245,7 +346,7 @@ impl ModelConfig {
                     });
                 }
                 TauEncoding::Sinusoidal {
-                    max_period: positive("tau_max_period", off::TAU_MAX_PERIOD)?,
+                    max_period: ranged(&ranges::TAU_MAX_PERIOD, off::TAU_MAX_PERIOD)?,
                 }
             }
             v => {
@@ -284,7 +385,7 @@ impl ModelConfig {
             });
         }
         let unknown = match u8_at(b, off::UNKNOWN_POLICY) {
-            0 => UnknownPolicy::Fill(finite("unknown_fill", off::UNKNOWN_FILL)?),
+            0 => UnknownPolicy::Fill(ranged(&ranges::UNKNOWN_FILL, off::UNKNOWN_FILL)?),
             v => {
                 return Err(LoadError::InvalidField {
                     field: "unknown_policy",
@@ -292,8 +393,8 @@ impl ModelConfig {
                 })
             }
         };
-        let clip_lo = finite("height_clip_lo", off::HEIGHT_CLIP_LO)?;
-        let clip_hi = finite("height_clip_hi", off::HEIGHT_CLIP_HI)?;
+        let clip_lo = ranged(&ranges::HEIGHT_CLIP_LO, off::HEIGHT_CLIP_LO)?;
+        let clip_hi = ranged(&ranges::HEIGHT_CLIP_HI, off::HEIGHT_CLIP_HI)?;
         if clip_lo.partial_cmp(&clip_hi) != Some(core::cmp::Ordering::Less) {
             return Err(LoadError::InvalidField {
                 field: "height_clip_hi",
@@ -303,18 +404,18 @@ impl ModelConfig {
         let map = MapConfig {
             rows,
             cols,
-            resolution: positive("map_resolution", off::MAP_RESOLUTION)?,
+            resolution: ranged(&ranges::MAP_RESOLUTION, off::MAP_RESOLUTION)?,
             center: [
-                finite("map_center_x", off::MAP_CENTER_X)?,
-                finite("map_center_y", off::MAP_CENTER_Y)?,
+                ranged(&ranges::MAP_CENTER_X, off::MAP_CENTER_X)?,
+                ranged(&ranges::MAP_CENTER_Y, off::MAP_CENTER_Y)?,
             ],
             unknown,
             clip: [clip_lo, clip_hi],
-            scale: finite("height_scale", off::HEIGHT_SCALE)?,
+            scale: ranged(&ranges::HEIGHT_SCALE, off::HEIGHT_SCALE)?,
         };
         let mut action_scale = [0f32; ACTION_DIM];
         for (i, s) in action_scale.iter_mut().enumerate() {
-            *s = positive("action_scale", off::ACTION_SCALE + 4 * i)?;
+            *s = ranged(&ranges::ACTION_SCALE, off::ACTION_SCALE + 4 * i)?;
         }
 
         let n_terms = u16_at(b, off::N_OBS_TERMS) as usize;
@@ -345,8 +446,8 @@ impl ModelConfig {
             let term = ObsTerm {
                 kind,
                 size,
-                scale: finite("obs_term.scale", at + 4)?,
-                clip: positive("obs_term.clip", at + 8)?,
+                scale: ranged(&ranges::OBS_SCALE, at + 4)?,
+                clip: ranged(&ranges::OBS_CLIP, at + 8)?,
             };
             obs_sum += size;
             // Capacity is MAX_OBS_TERMS and t < n_terms <= MAX_OBS_TERMS.
