@@ -27,7 +27,6 @@ use dreamflow_io::can::CanLink;
 use dreamflow_io::maps::{MapFeed, MapSource};
 use dreamflow_io::serial::SerialLink;
 use dreamflow_io::{GoalSource, OperatorLatch};
-use dreamflow_testkit::AlignedBuf;
 use std::io::Write;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -66,8 +65,8 @@ fn install_signals() {
 /// Runs the deployment loop of `config` for `seconds` (default: until a
 /// signal).
 pub fn run(config: &Path, seconds: Option<f64>) -> Result<(), String> {
-    let text = std::fs::read_to_string(config)
-        .map_err(|e| format!("{}: cannot read the configuration: {e}", config.display()))?;
+    let text = dreamflow_control::config::read_text(config)
+        .map_err(|e| format!("{}: {}", e.key, e.message))?;
     let cfg = Config::from_toml(&text)
         .map_err(|e| format!("{}: {}: {}", config.display(), e.key, e.message))?;
     let wpath = cfg
@@ -75,8 +74,7 @@ pub fn run(config: &Path, seconds: Option<f64>) -> Result<(), String> {
         .weights
         .clone()
         .ok_or("io.weights: missing: the deployment needs a weight file")?;
-    let buf =
-        AlignedBuf::read(&wpath).map_err(|e| format!("io.weights: {}: {e}", wpath.display()))?;
+    let buf = crate::files::read_weights(&wpath).map_err(|e| format!("io.weights: {e}"))?;
     let file = WeightFile::parse(buf.bytes())
         .map_err(|e| format!("io.weights: {}: {e}", wpath.display()))?;
     let policy = Policy::new(&file).map_err(|e| format!("io.weights: {}: {e}", wpath.display()))?;

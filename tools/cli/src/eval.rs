@@ -462,9 +462,7 @@ pub fn run(a: &EvalArgs) -> Result<Vec<serde_json::Value>, String> {
         let doc = serde_json::json!({"results": out, "episodes": a.episodes, "seed": a.seed,
             "start_jitter": a.start_jitter, "loop_hz": cfg.rates.loop_hz, "policy_every": cfg.rates.policy_every});
         let text = serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?;
-        let tmp = j.with_extension("json.tmp");
-        std::fs::write(&tmp, text).map_err(|e| format!("{}: {e}", tmp.display()))?;
-        std::fs::rename(&tmp, j).map_err(|e| format!("{}: {e}", j.display()))?;
+        crate::files::write_atomic(j, text.as_bytes())?;
         println!("wrote {}", j.display());
     }
     Ok(out)

@@ -44,6 +44,7 @@ use std::time::Instant;
 mod demo;
 mod deploy;
 mod eval;
+mod files;
 mod kinematic;
 mod maps_cli;
 mod sim;
@@ -267,9 +268,7 @@ fn run(cmd: Command) -> Result<(), String> {
                 SizeArg::Small => small_spec(seed),
             };
             let bytes = FloatModel::seeded(spec, seed).to_dfw(dtype.into());
-            let tmp = out.with_extension("dfw.tmp");
-            std::fs::write(&tmp, &bytes).map_err(|e| format!("{}: {e}", tmp.display()))?;
-            std::fs::rename(&tmp, &out).map_err(|e| format!("{}: {e}", out.display()))?;
+            files::write_atomic(&out, &bytes)?;
             println!(
                 "wrote test fixture {} ({} bytes)",
                 out.display(),
@@ -278,7 +277,7 @@ fn run(cmd: Command) -> Result<(), String> {
             Ok(())
         }
         Command::Inspect { file } => {
-            let buf = AlignedBuf::read(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+            let buf = files::read_weights(&file)?;
             let wf = WeightFile::parse(buf.bytes()).map_err(|e| e.to_string())?;
             let policy = Policy::new(&wf).map_err(|e| e.to_string())?;
             print_summary(&wf, &policy);
@@ -336,7 +335,7 @@ fn run(cmd: Command) -> Result<(), String> {
             ..
         } => {
             let file = file.ok_or("a weight file or --config is required")?;
-            let buf = AlignedBuf::read(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+            let buf = files::read_weights(&file)?;
             run_ticks(&file.display().to_string(), &buf, ticks, kernels, seed)
         }
     }

@@ -33,7 +33,8 @@ fn text(field: &[u8; heightmap::NAME_LEN]) -> String {
 }
 
 fn decode_file(path: &Path) -> Result<(), String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+    let bytes =
+        crate::files::read_capped(path, crate::files::MAX_DATAGRAM_FILE_BYTES, "datagram file")?;
     // The layers and frame present (first pass), then the runtime's
     // assembler once per layer.
     let mut layers: Vec<String> = Vec::new();

@@ -228,8 +228,7 @@ pub fn draw(
     v.circle(s.goal, config.success_radius, colour::GOAL);
     v.disc(s.goal, 0.08, colour::GOAL);
     v.disc([s.start.x, s.start.y], 0.08, colour::START);
-    v.write_png(out)
-        .map_err(|e| format!("{}: {e}", out.display()))
+    crate::files::write_atomic_with(out, |tmp| v.write_png(tmp))
 }
 
 /// Runs a `sim` subcommand.
@@ -301,8 +300,11 @@ pub fn run(cmd: SimCommand) -> Result<(), String> {
             settings,
         } => {
             let explicit = settings.settings()?;
-            let bytes =
-                std::fs::read(&commands).map_err(|e| format!("{}: {e}", commands.display()))?;
+            let bytes = crate::files::read_capped(
+                &commands,
+                crate::files::MAX_COMMANDS_BYTES,
+                "command file",
+            )?;
             if !(1..=dreamflow_sim::batch::MAX_ENVS).contains(&envs) {
                 return Err(format!(
                     "--envs {envs} outside 1..={}",
@@ -352,7 +354,7 @@ pub fn run(cmd: SimCommand) -> Result<(), String> {
             for step in cmds.chunks_exact(envs * 3) {
                 batch.step(step).append_le_bytes(&mut trace);
             }
-            std::fs::write(&out, &trace).map_err(|e| format!("{}: {e}", out.display()))?;
+            crate::files::write_atomic(&out, &trace)?;
             println!(
                 "{} steps of {envs} environments: {} bytes to {}",
                 cmds.len() / (envs * 3),

@@ -6,7 +6,6 @@
 //! tick runs them.
 
 use dreamflow_core::{KernelPath, Policy, WeightFile};
-use dreamflow_testkit::AlignedBuf;
 use safetensors::tensor::{Dtype as StDtype, TensorView};
 use safetensors::SafeTensors;
 use std::collections::HashMap;
@@ -52,7 +51,7 @@ fn read(st: &SafeTensors<'_>, name: &str, cols: usize) -> Result<Matrix, String>
 
 /// Runs the stages and writes their outputs.
 pub fn run(file: &Path, inputs: &Path, out: &Path, kernels: Option<String>) -> Result<(), String> {
-    let buf = AlignedBuf::read(file).map_err(|e| format!("{}: {e}", file.display()))?;
+    let buf = crate::files::read_weights(file)?;
     let wf = WeightFile::parse(buf.bytes()).map_err(|e| e.to_string())?;
     let path = match kernels {
         Some(n) => KernelPath::from_name(&n).ok_or(format!("unknown kernel path `{n}`"))?,
@@ -60,7 +59,8 @@ pub fn run(file: &Path, inputs: &Path, out: &Path, kernels: Option<String>) -> R
     };
     let mut p = Box::new(Policy::with_path(&wf, path).map_err(|e| e.to_string())?);
     let cfg = p.config().clone();
-    let raw = std::fs::read(inputs).map_err(|e| format!("{}: {e}", inputs.display()))?;
+    let raw =
+        crate::files::read_capped(inputs, crate::files::MAX_STAGE_INPUTS_BYTES, "stage inputs")?;
     let st = SafeTensors::deserialize(&raw).map_err(|e| format!("{}: {e}", inputs.display()))?;
     let (cells, d, h) = (cfg.map.cells(), cfg.obs_dim, cfg.history_len);
     let (ld, cd) = (cfg.latent_dim, cfg.context_dim);
@@ -134,9 +134,7 @@ pub fn run(file: &Path, inputs: &Path, out: &Path, kernels: Option<String>) -> R
         })
         .collect::<Result<_, _>>()?;
     let data = safetensors::serialize(views, &None).map_err(|e| e.to_string())?;
-    let tmp = out.with_extension("safetensors.tmp");
-    std::fs::write(&tmp, data).map_err(|e| format!("{}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, out).map_err(|e| format!("{}: {e}", out.display()))?;
+    crate::files::write_atomic(out, &data)?;
     println!(
         "{n} cases through every stage on {} kernels -> {}",
         p.kernel_path().name(),

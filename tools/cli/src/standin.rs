@@ -35,34 +35,11 @@ pub struct SimTarget {
     pub png: Option<PathBuf>,
 }
 
-/// Largest weight file `dreamflow loop` / `replay` read (bytes).
-pub const MAX_WEIGHTS_BYTES: u64 = 256 << 20;
-/// Largest flight log `dreamflow replay` reads (bytes).
-pub const MAX_LOG_BYTES: u64 = 4 << 30;
-
-/// Refuses `path` unless it is a regular file of at most `cap` bytes (so a
-/// device such as `/dev/zero` is never read without bound).
-fn regular_file(path: &Path, cap: u64, kind: &str) -> Result<(), String> {
-    let meta = std::fs::metadata(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    if !meta.is_file() {
-        return Err(format!("{}: {kind} is not a regular file", path.display()));
-    }
-    if meta.len() > cap {
-        return Err(format!(
-            "{}: {kind} of {} bytes is larger than the cap of {cap} bytes",
-            path.display(),
-            meta.len()
-        ));
-    }
-    Ok(())
-}
+use crate::files::MAX_LOG_BYTES;
 
 fn weights(path: Option<&Path>) -> Result<AlignedBuf, String> {
     match path {
-        Some(p) => {
-            regular_file(p, MAX_WEIGHTS_BYTES, "weight file")?;
-            AlignedBuf::read(p).map_err(|e| format!("{}: {e}", p.display()))
-        }
+        Some(p) => crate::files::read_weights(p),
         None => Ok(AlignedBuf::new(
             &FloatModel::seeded(paper_spec(1), 1).to_dfw(Dtype::I8),
         )),
@@ -250,16 +227,7 @@ pub fn run_loop(
 
 /// Replays `log`.
 pub fn replay(log: &Path, weights_path: Option<&Path>) -> Result<(), String> {
-    regular_file(log, MAX_LOG_BYTES, "flight log")?;
-    let bytes = {
-        use std::io::Read;
-        let f = std::fs::File::open(log).map_err(|e| format!("{}: {e}", log.display()))?;
-        let mut b = Vec::new();
-        f.take(MAX_LOG_BYTES)
-            .read_to_end(&mut b)
-            .map_err(|e| format!("{}: {e}", log.display()))?;
-        b
-    };
+    let bytes = crate::files::read_capped(log, MAX_LOG_BYTES, "flight log")?;
     let buf = weights(weights_path)?;
     let r = replay::replay(&bytes, buf.bytes()).map_err(|e| e.to_string())?;
     if !r.same_weights {

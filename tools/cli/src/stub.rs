@@ -472,7 +472,7 @@ fn map_file(a: &MapsArgs, episode: &Episode, out: &std::path::Path) -> Result<()
             m.data.len()
         ));
     }
-    std::fs::write(out, &bytes).map_err(|e| format!("{}: cannot write: {e}", out.display()))?;
+    crate::files::write_atomic(out, &bytes)?;
     let known = m.data.iter().filter(|v| v.is_finite()).count();
     crate::say(format_args!(
         "stub maps: wrote map at ({:+.2}, {:+.2}), {known} of {} cells known, {datagrams} datagrams ({} bytes) to {}",

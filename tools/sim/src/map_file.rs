@@ -872,20 +872,75 @@ pub fn check_ground(world: &World, obstacle_height: f32) -> Result<(), MapFileEr
     Ok(())
 }
 
-fn read(path: &Path) -> Result<Vec<u8>, MapFileError> {
-    std::fs::read(path).map_err(|source| MapFileError::Io {
+/// Largest scenario YAML read (bytes).
+pub const MAX_YAML_BYTES: u64 = 1 << 20;
+/// Largest scenario image read (bytes).
+pub const MAX_IMAGE_BYTES: u64 = 256 << 20;
+
+/// Reads `path`: only a regular file of at most `cap` bytes, read with that
+/// bound.
+fn read(path: &Path, cap: u64) -> Result<Vec<u8>, MapFileError> {
+    use std::io::Read;
+    let io = |source| MapFileError::Io {
         path: path.into(),
         source,
+    };
+    let f = std::fs::File::open(path).map_err(io)?;
+    let meta = f.metadata().map_err(io)?;
+    if !meta.is_file() {
+        return Err(io(std::io::Error::other("not a regular file")));
+    }
+    let mut bytes = Vec::new();
+    f.take(cap + 1).read_to_end(&mut bytes).map_err(io)?;
+    if bytes.len() as u64 > cap {
+        return Err(io(std::io::Error::other(format!(
+            "larger than the cap of {cap} bytes"
+        ))));
+    }
+    Ok(bytes)
+}
+
+/// Writes through `write` to a temporary file beside `path`, fsyncs it and
+/// renames it over `path`; refuses a `path` that exists and is not a
+/// regular file. No temporary file is left on error.
+fn write_atomic(
+    path: &Path,
+    write: impl FnOnce(&Path) -> std::io::Result<()>,
+) -> Result<(), MapFileError> {
+    let io = |source| MapFileError::Io {
+        path: path.into(),
+        source,
+    };
+    if std::fs::metadata(path).is_ok_and(|m| !m.is_file()) {
+        return Err(io(std::io::Error::other(
+            "output is not a regular file (refused)",
+        )));
+    }
+    let mut name = std::ffi::OsString::from(".");
+    name.push(path.file_name().unwrap_or_default());
+    name.push(format!(".tmp.{}", std::process::id()));
+    let tmp = path.with_file_name(name);
+    let result = (|| -> std::io::Result<()> {
+        write(&tmp)?;
+        std::fs::OpenOptions::new()
+            .write(true)
+            .open(&tmp)?
+            .sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    result.map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io(e)
     })
 }
 
 /// Reads a scenario file: the YAML at `path` and the image it names.
 pub fn load(path: &Path) -> Result<(MapMeta, World), MapFileError> {
-    let text = String::from_utf8(read(path)?)
+    let text = String::from_utf8(read(path, MAX_YAML_BYTES)?)
         .map_err(|_| MapFileError::Yaml("the file is not UTF-8".into()))?;
     let meta = MapMeta::from_yaml(&text)?;
     let image_path = path.parent().unwrap_or(Path::new(".")).join(&meta.image);
-    let image = decode_image(&read(&image_path)?)?;
+    let image = decode_image(&read(&image_path, MAX_IMAGE_BYTES)?)?;
     let world = world_from(&meta, &image)?;
     Ok((meta, world))
 }
@@ -925,24 +980,17 @@ pub fn save(path: &Path, world: &World, mut meta: MapMeta) -> Result<(), MapFile
             data.extend_from_slice(&v.to_be_bytes());
         }
     }
-    let io = |source| MapFileError::Io {
-        path: png_path.clone(),
-        source,
-    };
-    let file = std::fs::File::create(&png_path).map_err(io)?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w as u32, h as u32);
-    enc.set_color(png::ColorType::Grayscale);
-    enc.set_depth(png::BitDepth::Sixteen);
-    enc.write_header()
-        .and_then(|mut wr| wr.write_image_data(&data))
-        .map_err(|e| MapFileError::Io {
-            path: png_path.clone(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
-    std::fs::write(path, meta.to_yaml()).map_err(|source| MapFileError::Io {
-        path: path.into(),
-        source,
-    })
+    write_atomic(&png_path, |tmp| {
+        let file = std::fs::File::create(tmp)?;
+        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w as u32, h as u32);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Sixteen);
+        enc.write_header()
+            .and_then(|mut wr| wr.write_image_data(&data))
+            .map_err(|e| std::io::Error::other(e.to_string()))
+    })?;
+    let yaml = meta.to_yaml();
+    write_atomic(path, |tmp| std::fs::write(tmp, yaml.as_bytes()))
 }
 
 #[cfg(test)]
@@ -1200,6 +1248,40 @@ mod tests {
             decode_image(&bytes[..bytes.len() / 2]),
             Err(ImageError::Png(_))
         ));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn scenario_files_are_regular_files_and_written_atomically() {
+        let e = load(Path::new("/dev/zero")).unwrap_err().to_string();
+        assert!(e.contains("not a regular file"), "{e}");
+        let e = load(Path::new("/")).unwrap_err().to_string();
+        assert!(e.contains("not a regular file"), "{e}");
+        let dir = std::env::temp_dir().join(format!("dfsim-atomic-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let w = World::flat(1.0, 1.0, 0.1);
+        let path = dir.join("s.yaml");
+        save(&path, &w, MapMeta::from_yaml(YAML).unwrap()).unwrap();
+        save(&path, &w, MapMeta::from_yaml(YAML).unwrap()).unwrap();
+        load(&path).unwrap();
+        let mut names: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["s.png", "s.yaml"]);
+        // An output that is not a regular file is refused.
+        std::fs::create_dir_all(dir.join("d.png")).unwrap();
+        let e = save(&dir.join("d.yaml"), &w, MapMeta::from_yaml(YAML).unwrap())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not a regular file"), "{e}");
+        // A YAML over its cap is refused.
+        let big = dir.join("big.yaml");
+        std::fs::write(&big, vec![b' '; MAX_YAML_BYTES as usize + 1]).unwrap();
+        let e = load(&big).unwrap_err().to_string();
+        assert!(e.contains("larger than the cap"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
