@@ -69,13 +69,49 @@ def load_key_map(path: str | Path) -> KeyMap:
     return KeyMap(out, ignore)
 
 
+def torch_load(path: str | Path):
+    """`torch.load(path, weights_only=True)`, its failures as one-line
+    `CheckpointError`s: a pickle that `weights_only` refuses (a custom
+    class, arbitrary code) and a damaged or non-PyTorch file."""
+    import pickle
+
+    import torch
+
+    try:
+        return torch.load(str(path), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        m = re.search(r"WeightsUnpickler error: ([^\n]*)", str(e))
+        why = _short(m.group(1) if m else str(e))
+        raise CheckpointError(
+            f"{path}: refused by torch.load(weights_only=True), which reads only tensors and plain containers: {why}"
+        ) from None
+    except OSError:
+        raise
+    except Exception as e:  # damaged zip, truncated pickle, not a checkpoint at all
+        why = f"{type(e).__name__}: {_short(str(e))}"
+        raise CheckpointError(f"{path}: not a readable PyTorch checkpoint ({why})") from None
+
+
+def _short(text: str) -> str:
+    """The first line of `text`, first sentence, without terminal escapes, at most 160 characters."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", text).strip()
+    line = text.splitlines()[0] if text else "no detail"
+    line = line.split(". ")[0]
+    return line if len(line) <= 160 else line[:157] + "..."
+
+
 def load_state_dict(path: str | Path) -> dict[str, np.ndarray]:
     """Reads a checkpoint into float32 numpy arrays (float tensors only)."""
     path = Path(path)
     if path.suffix == ".safetensors":
         from safetensors.numpy import load_file
 
-        raw = load_file(str(path))
+        try:
+            raw = load_file(str(path))
+        except OSError:
+            raise
+        except Exception as e:
+            raise CheckpointError(f"{path}: not a readable safetensors file ({type(e).__name__}: {e})") from None
         out = {}
         for k, v in raw.items():
             if v.dtype.kind != "f":
@@ -86,7 +122,7 @@ def load_state_dict(path: str | Path) -> dict[str, np.ndarray]:
         import torch
     except ImportError:
         raise CheckpointError(f"{path}: reading .pt checkpoints needs torch (pip install .[torch])") from None
-    obj = torch.load(str(path), map_location="cpu", weights_only=True)
+    obj = torch_load(path)
     if isinstance(obj, dict) and "model_state_dict" in obj:
         obj = obj["model_state_dict"]
     elif isinstance(obj, dict) and "actor_state_dict" in obj:

@@ -10,8 +10,11 @@
     dreamflow-export inspect M.dfw
     dreamflow-export golden CHECKPOINT --config C.toml --out G.safetensors [--cases N] [--seed S]
 
-Exit status: 0 on success, 1 on a refused input (the message names the key;
-no output file is written), 2 on bad usage.
+Exit status: 0 on success, 1 on a refused input (one line on stderr naming
+the file or the key, no traceback; no output file is written), 2 on bad
+usage. Inputs are read only if regular files within a cap (`INPUT_CAPS`);
+outputs go to an existing directory, never over a non-regular file, and are
+written atomically.
 """
 
 from __future__ import annotations
@@ -25,6 +28,45 @@ import numpy as np
 
 from . import checkpoint, config, convert, sources
 from .dfw import DfwError, dequantize, read_dfw
+
+#: Largest input read, by kind (bytes).
+INPUT_CAPS = {
+    "checkpoint": 4 << 30,
+    "configuration": 1 << 20,
+    "key map": 1 << 20,
+    "base": 4 << 30,
+    "calibration": 4 << 30,
+    "golden vectors": 4 << 30,
+    "weight file": 256 << 20,
+}
+
+
+def _input(path: str | None, kind: str) -> None:
+    """Refuses `path` unless it is a regular file within `INPUT_CAPS[kind]`."""
+    if path is None:
+        return
+    p = Path(path)
+    if not p.exists():
+        raise DfwError(f"{path}: {kind} not found")
+    if not p.is_file():
+        raise DfwError(f"{path}: {kind} is not a regular file")
+    size, cap = p.stat().st_size, INPUT_CAPS[kind]
+    if size > cap:
+        raise DfwError(f"{path}: {kind} of {size} bytes is larger than the cap of {cap} bytes")
+
+
+def _output(path: str | None, what: str) -> None:
+    """Refuses an output path whose directory does not exist or that exists
+    and is not a regular file (checked before any work, so a bad `--report`
+    leaves no `--out` behind)."""
+    if path is None:
+        return
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise DfwError(f"{what} {path}: directory {parent} does not exist")
+    if p.exists() and not p.is_file():
+        raise DfwError(f"{what} {path}: not a regular file (refused)")
 
 
 def _overrides(items: list[str]) -> dict[str, str]:
@@ -60,7 +102,19 @@ def _load(args) -> tuple:
     return cfg, {**base, **source.weights()}, {**base_origin, **source.origin()}, source
 
 
+def _check_paths(args) -> None:
+    _input(getattr(args, "checkpoint", None), "checkpoint")
+    _input(getattr(args, "config", None), "configuration")
+    _input(getattr(args, "key_map", None), "key map")
+    _input(getattr(args, "base", None), "base")
+    _input(getattr(args, "calibration", None), "calibration")
+    _input(getattr(args, "golden", None), "golden vectors")
+    _output(getattr(args, "out", None), "--out")
+    _output(getattr(args, "report", None), "--report")
+
+
 def cmd_convert(args) -> int:
+    _check_paths(args)
     cfg, weights, origin, source = _load(args)
     calib = (
         convert.load_calibration(cfg, args.calibration)
@@ -93,14 +147,15 @@ def cmd_convert(args) -> int:
                 convert.write_atomic(args.report, json.dumps(e.report, indent=2).encode())
         raise
     print(convert.format_report(result.report))
-    convert.write_atomic(args.out, result.data)
     if args.report:
         convert.write_atomic(args.report, json.dumps(result.report, indent=2).encode())
+    convert.write_atomic(args.out, result.data)
     print(f"wrote {args.out} ({len(result.data)} bytes)")
     return 0
 
 
 def cmd_inspect(args) -> int:
+    _input(args.file, "weight file")
     cfg, tensors, header = read_dfw(Path(args.file).read_bytes())
     print(
         f"format        {header['version'][0]}.{header['version'][1]}  ({header['file_len']} bytes, "
@@ -132,6 +187,7 @@ def cmd_inspect(args) -> int:
 def cmd_golden(args) -> int:
     from . import golden
 
+    _check_paths(args)
     cfg, weights, origin, _ = _load(args)
     convert.check_weights(cfg, weights, origin)
     model = golden.model_from_weights(cfg, weights)
@@ -185,8 +241,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (DfwError, OSError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {_one_line(e)}", file=sys.stderr)
         return 1
+    except Exception as e:  # the last line: a library's own error, still one line and exit 1
+        print(f"error: {type(e).__name__}: {_one_line(e)}", file=sys.stderr)
+        return 1
+
+
+def _one_line(e: BaseException) -> str:
+    lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+    return lines[0] if lines else type(e).__name__
 
 
 if __name__ == "__main__":

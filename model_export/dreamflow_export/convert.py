@@ -40,8 +40,15 @@ def layer_dtypes(cfg: ModelConfig, default: str, overrides: dict[str, str]) -> d
     return out
 
 
+#: Largest |weight| or |bias| accepted: far above any trained policy's (the
+#: shipped ones stay below 10; an rsl_rl normalizer fold multiplies by at
+#: most 1 / eps = 100); a larger value is a damaged or untrained file.
+MAX_ABS_WEIGHT = 1e6
+
+
 def check_weights(cfg: ModelConfig, weights: dict[str, np.ndarray], origin: dict[str, str]) -> None:
-    """Presence, shape and finiteness of every tensor the config implies."""
+    """Presence, shape, finiteness and a plausible magnitude
+    (`MAX_ABS_WEIGHT`) of every tensor the config implies."""
     for net in NETWORKS:
         for i, (out, fan_in) in enumerate(cfg.layer_shapes(net)):
             for name, shape in ((f"{net}.{i}.weight", (out, fan_in)), (f"{net}.{i}.bias", (out,))):
@@ -56,6 +63,13 @@ def check_weights(cfg: ModelConfig, weights: dict[str, np.ndarray], origin: dict
                 bad = np.flatnonzero(~np.isfinite(arr))
                 if bad.size:
                     raise CheckpointError(f"tensor `{key}` (for {name}): non-finite value at flat index {int(bad[0])}")
+                big = np.flatnonzero(np.abs(arr) > MAX_ABS_WEIGHT)
+                if big.size:
+                    i = int(big[0])
+                    raise CheckpointError(
+                        f"tensor `{key}` (for {name}): |value| {float(np.abs(arr.reshape(-1)[i])):.3g} at flat index "
+                        f"{i} exceeds {MAX_ABS_WEIGHT:g} (not a trained weight)"
+                    )
 
 
 @dataclass

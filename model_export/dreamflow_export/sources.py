@@ -479,9 +479,9 @@ def detect(path: str | Path, cfg: ModelConfig) -> ActorSource | None:
             return from_module(ts, cfg.network_input("actor"), str(path), "torchscript")
     elif path.suffix not in (".pt", ".pth"):
         return from_onnx(path)
-    import torch
+    from .checkpoint import torch_load
 
-    obj = torch.load(str(path), map_location="cpu", weights_only=True)
+    obj = torch_load(path)
     if isinstance(obj, dict) and "actor_state_dict" in obj:
         return from_rsl_rl5(obj, str(path))
     if isinstance(obj, dict) and isinstance(obj.get("model_state_dict"), dict):
