@@ -788,6 +788,48 @@ fn e_stop_over_the_link_end_to_end() {
 }
 
 #[test]
+fn sigterm_ramps_dreamflow_run_to_zero_and_the_zero_reaches_the_robot() {
+    let mut rig = Rig::start("sigterm");
+    let t0 = Instant::now();
+    wait_command(rig.seen(), t0, "Active before the signal", 120, active);
+    // The status line carries the recorder's counters.
+    let status = rig.runtime().wait_line(
+        "a status line with the log",
+        |l| l.starts_with("status") && l.contains("| log written"),
+        30,
+    );
+    assert!(!status.contains("LOG FAILING"), "{status}");
+    let pid = rig.runtime().child.id() as libc::pid_t;
+    let t = Instant::now();
+    // SAFETY: signalling our own child.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0);
+    let at = wait_command(rig.seen(), t, "the zero command after SIGTERM", 30, zero);
+    println!("zero command {:.3} s after SIGTERM", (at - t).as_secs_f64());
+    let runtime = rig.runtime.as_mut().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let code = loop {
+        if let Some(st) = runtime.child.try_wait().unwrap() {
+            break st;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "dreamflow run did not exit after SIGTERM"
+        );
+        thread::sleep(Duration::from_millis(20));
+    };
+    thread::sleep(Duration::from_millis(200)); // the reader threads drain
+    let l = runtime.wait_line(
+        "the ramp reported",
+        |l| l.starts_with("stop requested (signal): ramped to zero in"),
+        10,
+    );
+    println!("{l}");
+    assert!(code.success(), "exit {code:?}");
+    let stopped = runtime.wait_line("the final line", |l| l.starts_with("stopped after"), 10);
+    assert!(stopped.contains("recorded"), "{stopped}");
+}
+
+#[test]
 fn a_map_from_a_file_drives_the_loop_to_active() {
     // `stub maps --out` writes one map of the start's surroundings;
     // `dreamflow run` takes it through io.map_file (never ageing) and,

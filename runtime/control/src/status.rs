@@ -42,6 +42,9 @@ pub struct Snapshot {
     pub device_count: usize,
     /// Rejected states, maps and goals.
     pub rejected: [u64; 3],
+    /// The flight recorder's `[written, dropped, lost, write_errors]`
+    /// ([`crate::recorder::Recorder::counts`]), when there is a log.
+    pub log: Option<[u64; 4]>,
 }
 
 impl Snapshot {
@@ -66,6 +69,7 @@ impl Snapshot {
             devices,
             device_count: n,
             rejected: [k.rejected_states, k.rejected_maps, k.rejected_goals],
+            log: None,
         }
     }
 
@@ -120,6 +124,13 @@ impl Snapshot {
             " rejected states {} maps {} goals {}",
             self.rejected[0], self.rejected[1], self.rejected[2]
         );
+        if let Some([w, d, l, e]) = self.log {
+            let _ = write!(
+                line,
+                " | log written {w} dropped {d} lost {l} write errors {e}{}",
+                if l > 0 || e > 0 { " LOG FAILING" } else { "" }
+            );
+        }
         line
     }
 }
@@ -259,6 +270,7 @@ mod tests {
             devices: [Health::default(); MAX_DEVICES],
             device_count: 1,
             rejected: [1, 2, 3],
+            log: None,
         }
     }
 
@@ -275,6 +287,21 @@ mod tests {
         assert!(l.contains("ages state 0.01 map never goal 0.00"), "{l}");
         assert!(l.contains(" serial /dev/x: CLOSED ok 0"), "{l}");
         assert!(l.ends_with("rejected states 1 maps 2 goals 3"), "{l}");
+        let c = Snapshot {
+            log: Some([10, 0, 0, 0]),
+            ..b
+        };
+        let l = c.line(Some(&a), &["serial /dev/x".into()]);
+        assert!(
+            l.ends_with("| log written 10 dropped 0 lost 0 write errors 0"),
+            "{l}"
+        );
+        let c = Snapshot {
+            log: Some([10, 1, 4, 2]),
+            ..b
+        };
+        let l = c.line(Some(&a), &["serial /dev/x".into()]);
+        assert!(l.ends_with("lost 4 write errors 2 LOG FAILING"), "{l}");
     }
 
     #[test]

@@ -10,7 +10,10 @@
 //! frames, a vanished device or a closed stdout are counted (lost status
 //! lines are reported on stderr at the end) or ignored,
 //! and the safe command goes on. SIGINT and SIGTERM stop the loop, which
-//! then sends a last zero command. SIGUSR1 presses the operator's e-stop
+//! then ramps the command to zero at its limits (as `dreamflow loop`,
+//! `guard::install_stop_signals`, `RampDown`) and sends it; a panic in the
+//! loop or the ramp still sends the zero command to every device
+//! (`guard::guarded`). The status line carries the recorder's counters. SIGUSR1 presses the operator's e-stop
 //! (the loop latches Fault and ramps to zero, the link's Mode packets
 //! carry the e-stop, the robot enters EStop); SIGUSR2 releases it and
 //! resets the fault.
@@ -33,15 +36,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-static STOP: AtomicBool = AtomicBool::new(false);
 /// The operator's e-stop (SIGUSR1 presses it).
 static ESTOP: AtomicBool = AtomicBool::new(false);
 /// A fault reset requested (SIGUSR2: releases the e-stop and resets).
 static RESET: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::Relaxed);
-}
 
 extern "C" fn on_estop(_: libc::c_int) {
     ESTOP.store(true, Ordering::Relaxed);
@@ -55,8 +53,6 @@ extern "C" fn on_reset(_: libc::c_int) {
 fn install_signals() {
     // SAFETY: the handler only stores to an atomic (async-signal-safe).
     unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
         libc::signal(libc::SIGUSR1, on_estop as *const () as libc::sighandler_t);
         libc::signal(libc::SIGUSR2, on_reset as *const () as libc::sighandler_t);
     }
@@ -142,6 +138,7 @@ pub fn run(config: &Path, seconds: Option<f64>) -> Result<(), String> {
         }
         None => None,
     };
+    let stop = dreamflow_control::guard::install_stop_signals();
     install_signals();
     crate::say(format_args!(
         "real-time settings: {}",
@@ -156,7 +153,7 @@ pub fn run(config: &Path, seconds: Option<f64>) -> Result<(), String> {
             estop: false,
             reset: false,
         },
-        stop: Some(&STOP),
+        stop: Some(stop),
         status_every: (hz.round() as u64).max(1),
     };
     // The status line: the loop only copies a snapshot into the handoff
@@ -169,16 +166,39 @@ pub fn run(config: &Path, seconds: Option<f64>) -> Result<(), String> {
         Duration::from_millis(50),
         std::io::stdout,
     );
-    let (stats, last) = drive(
-        &mut ctl,
-        &mut devices,
-        rec.as_ref(),
-        &opts,
-        |st: &Status<'_, '_, '_>| {
-            handoff.publish(Snapshot::capture(st));
-        },
-    );
+    // The loop, then the ramp to zero (at the end, on SIGINT/SIGTERM): a
+    // panic in either is caught and the zero command still goes to every
+    // device.
+    let run = dreamflow_control::guard::guarded(&mut devices, |devices| {
+        let (stats, last) = drive(
+            &mut ctl,
+            devices,
+            rec.as_ref(),
+            &opts,
+            |st: &Status<'_, '_, '_>| {
+                let mut s = Snapshot::capture(st);
+                s.log = rec.as_ref().map(Recorder::counts);
+                handoff.publish(s);
+            },
+        );
+        let (ramp_ticks, ramp_last) = crate::standin::ramp_down(&mut ctl, devices, rec.as_ref());
+        (stats, ramp_ticks, ramp_last.or(last))
+    });
     let printed = printer.finish();
+    let (stats, ramp_ticks, last) = match run {
+        Ok(r) => r,
+        Err(msg) => {
+            let _ = rec.map(|r| r.finish());
+            return Err(format!(
+                "the loop panicked ({msg}); the zero command was sent to every device"
+            ));
+        }
+    };
+    if dreamflow_control::guard::signals() > 0 {
+        crate::say(format_args!(
+            "stop requested (signal): ramped to zero in {ramp_ticks} ticks"
+        ));
+    }
     for d in devices.iter_mut() {
         d.close();
     }

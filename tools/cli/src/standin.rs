@@ -147,7 +147,7 @@ pub fn run_loop(
                 rec.health()
             ));
         });
-        let (ramp_ticks, last) = ramp_down(&mut ctl, devices, &rec);
+        let (ramp_ticks, last) = ramp_down(&mut ctl, devices, Some(&rec));
         (stats, ramp_ticks, last)
     });
     let (stats, ramp_ticks, last) = match run {
@@ -253,10 +253,10 @@ pub fn replay(log: &Path, weights_path: Option<&Path>) -> Result<(), String> {
 /// Runs the loop with the operator's enable off until the command is zero
 /// and the mode is not Active, at most `Config::stop_ticks_bound() + 1`
 /// ticks; returns the ticks it took and the last output.
-fn ramp_down(
+pub(crate) fn ramp_down(
     ctl: &mut Controller<'_>,
     devices: &mut Vec<Box<dyn RobotIo + '_>>,
-    rec: &Recorder,
+    rec: Option<&Recorder>,
 ) -> (u64, Option<StepOutput>) {
     let done = std::sync::atomic::AtomicBool::new(false);
     let bound = ctl.config().stop_ticks_bound() + 1;
@@ -272,7 +272,7 @@ fn ramp_down(
         status_every: 1,
     };
     let mut n = 0;
-    let (_, last) = drive(ctl, &mut ramp, Some(rec), &opts, |st| {
+    let (_, last) = drive(ctl, &mut ramp, rec, &opts, |st| {
         n = st.ticks;
         if st.out.command == [0.0; 3] && st.out.mode != dreamflow_control::safety::Mode::Active {
             done.store(true, std::sync::atomic::Ordering::Relaxed);

@@ -137,6 +137,18 @@ impl Recorder {
         self.shared.dropped.load(Ordering::Relaxed)
     }
 
+    /// `[written, dropped, lost, write_errors]` now, without allocating (for
+    /// a status snapshot taken in the loop).
+    pub fn counts(&self) -> [u64; 4] {
+        let s = &self.shared;
+        [
+            s.written.load(Ordering::Relaxed),
+            s.dropped.load(Ordering::Relaxed),
+            s.lost.load(Ordering::Relaxed),
+            s.write_errors.load(Ordering::Relaxed),
+        ]
+    }
+
     /// The counters now (the error text is cloned: call it from a status
     /// line, not the tick).
     pub fn health(&self) -> RecorderHealth {
