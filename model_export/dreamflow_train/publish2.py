@@ -69,8 +69,11 @@ def publish(w, ckpts: dict, files: dict, res: dict, dest_root: Path) -> None:
             dt: {"results": [r for r in res["eval"][dt]["results"] if r["model_id"] == NAMES[m]]} for dt in res["eval"]
         }
         (dest / "results.json").write_text(json.dumps({"eval": mine, "settings": res["settings"]}, indent=2))
-        train_s = res["timings"].get(f"train {m} (worker)", {}).get("seconds", float("nan"))
-        total = res["timings"].get("train (both, side by side)", {}).get("seconds", float("nan"))
+        done = {k: json.loads((w.train_dirs[k] / "done.json").read_text()) for k in w.train_dirs}
+        train_s = done[m]["seconds"]
+        total = max(d["seconds"] for d in done.values())  # side by side: the longer worker
+        its = done[m]["iterations"]
+        budget = " (stopped by the time budget)" if done[m].get("stopped_by_time_budget") else ""
         what = (
             "the actor sees `[c, z_hat]`, `z_hat` from part 1's frozen CFM (K = 10)"
             if m == "dreamflow"
@@ -89,18 +92,19 @@ here); at another rate its observation history means something else.
 ## Files
 | file | what |
 |---|---|
-| `{NAMES[m]}-f32.dfw`, `{NAMES[m]}-int8.dfw` | the weight files, converted from the rsl_rl checkpoint by `dreamflow-export convert --base` |
+| `{NAMES[m]}-f32.dfw`, `{NAMES[m]}-int8.dfw` | the weight files, converted from the rsl_rl checkpoint by `dreamflow-export convert --base`; "int8" is every layer int8 except the CFM (f16) |
 | `rsl_rl-{ck.name}` | the checkpoint as rsl_rl wrote it (actor, critic, optimizer) |
 | `rsl_rl-train_cfg.json` | the runner configuration (every PPO hyper-parameter) |
 | `loop.toml` | the loop rates it was trained for |
 | `results.json` | this policy's evaluation by `dreamflow sim eval` |
 
 ## Training
-PPO (rsl_rl {_rsl_version()}), {p.envs} environments, {p.iterations} iterations of {p.steps_per_env} policy steps
-({p.envs * p.steps_per_env * p.iterations:,} transitions), seed {p.seed_dreamflow if m == "dreamflow" else p.seed_baseline};
+PPO (rsl_rl {_rsl_version()}), {p.envs} environments, {its} iterations{budget} of {p.steps_per_env} policy steps
+({p.envs * p.steps_per_env * its:,} transitions; up to {p.iterations} or {p.time_budget_min:.0f} min), seed {p.seed_dreamflow if m == "dreamflow" else p.seed_baseline};
 training worlds with the obstacle-density curriculum from {p.density_start} to {p.density_max} boxes/m²
 (+{p.density_step} when the success rate over {p.curriculum_window} episodes reaches {p.curriculum_sr}).
-Time on this machine: {train_s:.0f} s for this policy ({total:.0f} s for both, side by side, one core each).
+Time on this machine: {train_s:.0f} s for this policy ({total:.0f} s for both, side by side, one core each,
+while other jobs also used the machine).
 Rewards, observation and every hyper-parameter: docs/training.md, "Part 2".
 
 ## Measured (this run, `dreamflow sim eval`, the Rust runtime in the Rust simulator)
