@@ -36,7 +36,9 @@ def _key(*parts) -> str:
 
 class Part2:
     def __init__(self, p: Ppo, part1: Path, out: Path, binary: Path, smoke: bool):
-        self.p, self.part1, self.out, self.binary, self.smoke = p, part1, out, binary, smoke
+        # absolute: the workers and the CLI run in other working directories
+        self.part1, self.out, self.binary = part1.resolve(), out.resolve(), binary.resolve()
+        self.p, self.smoke = p, smoke
         self.timings: dict = {}
         h = hashlib.sha256()
         for f in sorted((part1 / "checkpoints").glob("*.pt")):
