@@ -41,9 +41,17 @@ def inputs(cfg: ModelConfig, n: int, seed: int) -> tuple[torch.Tensor, torch.Ten
 
 @torch.no_grad()
 def golden(model: DreamFlowModel, n: int = 16, seed: int = 0) -> dict[str, np.ndarray]:
+    map_raw, obs_raw = inputs(model.cfg, n, seed)
+    return from_inputs(model, map_raw, obs_raw)
+
+
+@torch.no_grad()
+def from_inputs(model: DreamFlowModel, map_raw: torch.Tensor, obs_raw: torch.Tensor) -> dict[str, np.ndarray]:
+    """The golden vectors of given raw inputs: `map_raw` `[N, rows*cols]`,
+    `obs_raw` `[N, history, obs_dim]`."""
     cfg = model.cfg
     model = model.eval().to(torch.float32)
-    map_raw, obs_raw = inputs(cfg, n, seed)
+    n = map_raw.shape[0]
     cond = condition_map(cfg, map_raw)
     history = condition_obs(cfg, obs_raw).reshape(n, -1)
     z_e = model.encode(cond)

@@ -23,7 +23,8 @@ import torch
 from tqdm import tqdm
 
 from dreamflow_export import config as model_config
-from dreamflow_export.models import DreamFlowModel, condition_map, condition_obs
+from dreamflow_export.golden import from_inputs
+from dreamflow_export.models import DreamFlowModel
 
 from . import data, nets, trainer
 from .settings import Settings
@@ -285,7 +286,7 @@ class Part1:
 
         key = self.s.key("parity_samples", upstream=(self.keys["cfm"], self.keys["context"], self.keys["vae_local"]))
         st = Stage(self.out, "export", key, self.timings)
-        cfg = self.cfg
+        self.export_dir = st.dir
         binary = self.find_binary()
 
         def run(d: Path):
@@ -316,24 +317,10 @@ class Part1:
                 n = min(self.s.parity_samples, raw["local"].shape[0])
                 map_raw = torch.from_numpy(np.asarray(raw["local"][:n], np.float32)).reshape(n, -1)
                 obs_raw = torch.from_numpy(np.asarray(raw["history"][:n], np.float32))
-                cond = condition_map(cfg, map_raw)
-                hist = condition_obs(cfg, obs_raw).reshape(n, -1)
-                z_e = dm.encode(cond)
-                c = dm.context(hist)
-                z_hat = dm.predict(c, z_e)
-                act = dm.act(c, z_e, z_hat)
-                golden = {
-                    "map_raw": map_raw,
-                    "map": cond,
-                    "obs_raw": obs_raw,
-                    "history": hist,
-                    "z_e": z_e,
-                    "c": c,
-                    "z_hat": z_hat,
-                    "action": act,
-                }
+                golden = from_inputs(dm, map_raw, obs_raw)
+                z_e, c, z_hat = (torch.from_numpy(golden[k]) for k in ("z_e", "c", "z_hat"))
                 gpath = d / f"golden-{sp}.safetensors"
-                save_file({k: v.numpy().astype(np.float32) for k, v in golden.items()}, str(gpath))
+                save_file(golden, str(gpath))
                 z_big = lat[sp]["z_big"][:n]
                 for dtype in ("f32", "int8"):
                     rpath = d / f"runtime-{sp}-{dtype}.safetensors"

@@ -74,7 +74,7 @@ def other_tables(res: dict) -> str:
 
 def publish(p, models: dict, preds: dict, res: dict, dest: Path) -> None:
     dest.mkdir(parents=True, exist_ok=True)
-    exp = p.out / f"export-{_export_key(p)}"
+    exp = p.export_dir
     for dtype, name in res["export"]["files"].items():
         shutil.copyfile(exp / name, dest / name)
         shutil.copyfile(exp / f"report-{dtype}.json", dest / f"convert-report-{dtype}.json")
@@ -154,8 +154,3 @@ Reproduce: `dreamflow-train part1` (docs/training.md).
 """
     )
     (dest / "MODEL_CARD.md").write_text(card)
-
-
-def _export_key(p) -> str:
-    s = p.s
-    return s.key("parity_samples", upstream=(p.keys["cfm"], p.keys["context"], p.keys["vae_local"]))

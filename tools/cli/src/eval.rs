@@ -135,18 +135,7 @@ impl Evaluation {
         let n = self.records.len();
         let k = self.records.iter().filter(|r| r.success).count();
         let (sr, spl, cr) = metrics(&self.records);
-        let spl_i: Vec<f64> = self
-            .records
-            .iter()
-            .map(|r| {
-                let l = (r.shortest - r.success_radius).max(0.0) as f64;
-                if r.success {
-                    l / (r.path as f64).max(l).max(1e-9)
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+        let spl_i: Vec<f64> = self.records.iter().map(|r| r.spl() as f64).collect();
         let cr_i: Vec<f64> = self.records.iter().map(|r| r.collisions as f64).collect();
         let t = &self.policy_tick_us;
         serde_json::json!({

@@ -405,27 +405,25 @@ impl Episode {
     }
 }
 
+impl EpisodeRecord {
+    /// This episode's term of SPL: `S L / max(P, L)` with `L` the shortest
+    /// way to the success radius (1 for a success that needed no travel).
+    pub fn spl(&self) -> f32 {
+        let l = (self.shortest - self.success_radius).max(0.0);
+        match (self.success, l > 0.0) {
+            (false, _) => 0.0,
+            (true, true) => l / self.path.max(l),
+            (true, false) => 1.0,
+        }
+    }
+}
+
 /// Success rate, SPL and CR over records (each record's `L_i` with its own
 /// success radius).
 pub fn metrics(records: &[EpisodeRecord]) -> (f32, f32, f32) {
     let n = records.len().max(1) as f32;
     let sr = records.iter().filter(|r| r.success).count() as f32 / n;
-    let spl = records
-        .iter()
-        .map(|r| {
-            let l = (r.shortest - r.success_radius).max(0.0);
-            if r.success {
-                if l > 0.0 {
-                    l / r.path.max(l)
-                } else {
-                    1.0
-                }
-            } else {
-                0.0
-            }
-        })
-        .sum::<f32>()
-        / n;
+    let spl = records.iter().map(EpisodeRecord::spl).sum::<f32>() / n;
     let cr = records.iter().map(|r| r.collisions as f32).sum::<f32>() / n;
     (sr, spl, cr)
 }
