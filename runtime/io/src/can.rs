@@ -12,6 +12,7 @@
 //! blocks, counts what fails, and reopens the bus once a second after a
 //! failure.
 
+use crate::last_resort::{zero_command, LastResort, Sink};
 use crate::serial::{take_robot_packet, tick_messages};
 use dreamflow_control::controller::StepOutput;
 use dreamflow_control::messages::StepInputs;
@@ -19,7 +20,7 @@ use dreamflow_control::robot::{Health, IoError, RobotIo};
 use dreamflow_control::safety::Mode;
 use dreamflow_link::can::{CanFrame, Direction};
 use dreamflow_link::endpoint::Endpoint;
-use dreamflow_link::msg::{Command, Message, RobotMode};
+use dreamflow_link::msg::RobotMode;
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 
@@ -52,6 +53,12 @@ pub trait CanBus: Send {
     /// Takes the next received frame (frames of other formats, remote and
     /// error frames are skipped).
     fn recv(&mut self) -> CanRx;
+    /// A second, send-only handle on the same bus, for the panic hook's
+    /// last-resort zero command ([`crate::last_resort`]); `None` when the
+    /// bus cannot give one.
+    fn sender(&self) -> Option<Box<dyn CanBus>> {
+        None
+    }
 }
 
 impl<B: CanBus + ?Sized> CanBus for Box<B> {
@@ -60,6 +67,9 @@ impl<B: CanBus + ?Sized> CanBus for Box<B> {
     }
     fn recv(&mut self) -> CanRx {
         (**self).recv()
+    }
+    fn sender(&self) -> Option<Box<dyn CanBus>> {
+        (**self).sender()
     }
 }
 
@@ -114,7 +124,7 @@ impl InProcessBus {
         };
         BusPort {
             hub: self.hub.clone(),
-            index,
+            index: Some(index),
         }
     }
 
@@ -129,10 +139,11 @@ impl InProcessBus {
     }
 }
 
-/// One node's port on an [`InProcessBus`]; detaches when dropped.
+/// One node's port on an [`InProcessBus`]; detaches when dropped. A
+/// send-only port ([`CanBus::sender`]) has no receive queue.
 pub struct BusPort {
     hub: Arc<Mutex<Hub>>,
-    index: usize,
+    index: Option<usize>,
 }
 
 impl BusPort {
@@ -143,8 +154,9 @@ impl BusPort {
 
 impl Drop for BusPort {
     fn drop(&mut self) {
-        let index = self.index;
-        self.hub().queues[index] = None;
+        if let Some(index) = self.index {
+            self.hub().queues[index] = None;
+        }
     }
 }
 
@@ -158,7 +170,7 @@ impl CanBus for BusPort {
         let cap = h.capacity;
         let mut lost = 0;
         for (k, q) in h.queues.iter_mut().enumerate() {
-            if let (true, Some(q)) = (k != index, q.as_mut()) {
+            if let (true, Some(q)) = (Some(k) != index, q.as_mut()) {
                 if q.len() < cap {
                     q.push_back(*frame);
                 } else {
@@ -176,10 +188,20 @@ impl CanBus for BusPort {
         if h.down {
             return CanRx::Failed;
         }
+        let Some(index) = index else {
+            return CanRx::Empty;
+        };
         match h.queues[index].as_mut().and_then(VecDeque::pop_front) {
             Some(f) => CanRx::Frame(f),
             None => CanRx::Empty,
         }
+    }
+
+    fn sender(&self) -> Option<Box<dyn CanBus>> {
+        Some(Box::new(BusPort {
+            hub: self.hub.clone(),
+            index: None,
+        }))
     }
 }
 
@@ -190,7 +212,7 @@ pub use self::socket::SocketCanBus;
 mod socket {
     use super::{CanBus, CanRx, CanTx};
     use dreamflow_link::can::CanFrame;
-    use socketcan::{EmbeddedFrame, Id, Socket, StandardId};
+    use socketcan::{EmbeddedFrame, Id, Socket, SocketOptions, StandardId};
     use std::io::ErrorKind;
 
     /// A raw SocketCAN socket on one interface, non-blocking. Frames this
@@ -199,6 +221,7 @@ mod socket {
     /// hardware with local loopback).
     pub struct SocketCanBus {
         sock: socketcan::CanSocket,
+        iface: String,
     }
 
     impl SocketCanBus {
@@ -206,7 +229,10 @@ mod socket {
         pub fn open(iface: &str) -> std::io::Result<Self> {
             let sock = socketcan::CanSocket::open(iface)?;
             sock.set_nonblocking(true)?;
-            Ok(Self { sock })
+            Ok(Self {
+                sock,
+                iface: iface.to_string(),
+            })
         }
     }
 
@@ -261,6 +287,14 @@ mod socket {
                 }
             }
         }
+
+        /// A second socket on the interface that receives nothing (its
+        /// filter drops every frame), opened while the link opens.
+        fn sender(&self) -> Option<Box<dyn CanBus>> {
+            let s = SocketCanBus::open(&self.iface).ok()?;
+            s.sock.set_filter_drop_all().ok()?;
+            Some(Box::new(s))
+        }
     }
 }
 
@@ -285,6 +319,7 @@ pub struct CanLink {
     /// The robot's last reported mode.
     pub robot_mode: RobotMode,
     estop: bool,
+    last_resort: LastResort,
 }
 
 impl CanLink {
@@ -303,7 +338,19 @@ impl CanLink {
             next_reopen_ns: 0,
             robot_mode: RobotMode::Damp,
             estop: false,
+            last_resort: LastResort::new(),
         }
+    }
+
+    /// The handle the panic hook writes its zero command through (armed
+    /// while the bus is open).
+    pub fn last_resort(&self) -> LastResort {
+        self.last_resort.clone()
+    }
+
+    fn opened(&mut self, bus: Box<dyn CanBus>) {
+        self.last_resort.arm(bus.sender().map(Sink::Can));
+        self.bus = Some(bus);
     }
 
     /// A link on a new port of `bus`.
@@ -329,6 +376,7 @@ impl CanLink {
 
     fn fail(&mut self, now_ns: u64) {
         self.io_errors += 1;
+        self.last_resort.disarm();
         self.bus = None;
         self.next_reopen_ns = now_ns + 1_000_000_000;
     }
@@ -360,7 +408,8 @@ impl RobotIo for CanLink {
     }
 
     fn open(&mut self) -> Result<(), IoError> {
-        self.bus = Some((self.opener)()?);
+        let bus = (self.opener)()?;
+        self.opened(bus);
         Ok(())
     }
 
@@ -369,7 +418,7 @@ impl RobotIo for CanLink {
             self.reopens += 1;
             match (self.opener)() {
                 Ok(b) => {
-                    self.bus = Some(b);
+                    self.opened(b);
                     self.ep.reset_rx();
                 }
                 Err(_) => self.next_reopen_ns = now_ns + 1_000_000_000,
@@ -413,7 +462,10 @@ impl RobotIo for CanLink {
             if self.bus.is_none() {
                 return;
             }
-            let Some(frames) = self.ep.can_frames(m, now_ns / 1000) else {
+            self.last_resort.before_command(&mut self.ep);
+            let frames = self.ep.can_frames(m, now_ns / 1000);
+            self.last_resort.after_command(&self.ep);
+            let Some(frames) = frames else {
                 continue;
             };
             for f in &frames {
@@ -449,13 +501,13 @@ impl RobotIo for CanLink {
     }
 
     fn close(&mut self) {
+        self.last_resort.disarm();
         if let Some(bus) = self.bus.as_mut() {
-            let zero = Message::Command(Command {
-                velocity: [0.0; 3],
-                runtime_mode: Mode::Idle as u8,
-                flags: Command::FLAG_ZERO,
-            });
-            if let Some(frames) = self.ep.can_frames(&zero, crate::now_us()) {
+            self.last_resort.before_command(&mut self.ep);
+            if let Some(frames) = self
+                .ep
+                .can_frames(&zero_command(Mode::Idle), crate::now_us())
+            {
                 for f in &frames {
                     if bus.send(f) != CanTx::Sent {
                         break;

@@ -8,6 +8,8 @@
 //!   in-process bus or SocketCAN (feature `socketcan`, Linux);
 //! - [`robot_side`]: the robot's side of the link (mode machine, stopping
 //!   by itself when heartbeats cease) for the stub robot and the tests;
+//! - [`last_resort`]: the zero command the panic hook writes by itself
+//!   through a second handle on the link's device;
 //! - [`maps`]: the height-map feed (UDP datagrams or a file, grid_map
 //!   layout) and its adapter into the weight file's robot-centric grid
 //!   (`docs/height-map-feed.md`);
@@ -19,6 +21,7 @@
 //! what goes wrong instead of failing.
 
 pub mod can;
+pub mod last_resort;
 pub mod maps;
 pub mod robot_side;
 pub mod serial;

@@ -4,6 +4,7 @@
 //! a heartbeat and the mode request. A failing device is closed, counted,
 //! and reopened once a second; meanwhile the loop goes on.
 
+use crate::last_resort::{zero_command, LastResort, Sink};
 use dreamflow_control::controller::StepOutput;
 use dreamflow_control::messages::{RobotState, StepInputs};
 use dreamflow_control::robot::{Health, IoError, RobotIo};
@@ -164,6 +165,7 @@ pub struct SerialLink {
     /// The robot's last reported mode.
     pub robot_mode: RobotMode,
     estop: bool,
+    last_resort: LastResort,
 }
 
 impl SerialLink {
@@ -183,11 +185,25 @@ impl SerialLink {
             next_reopen_ns: 0,
             robot_mode: RobotMode::Damp,
             estop: false,
+            last_resort: LastResort::new(),
         }
+    }
+
+    /// The handle the panic hook writes its zero command through (armed
+    /// while the port is open).
+    pub fn last_resort(&self) -> LastResort {
+        self.last_resort.clone()
+    }
+
+    fn opened(&mut self, port: Box<dyn SerialPort>) {
+        self.last_resort
+            .arm(port.try_clone().ok().map(Sink::Serial));
+        self.port = Some(port);
     }
 
     fn fail(&mut self, now_ns: u64) {
         self.io_errors += 1;
+        self.last_resort.disarm();
         self.port = None;
         self.next_reopen_ns = now_ns + 1_000_000_000;
     }
@@ -199,7 +215,8 @@ impl RobotIo for SerialLink {
     }
 
     fn open(&mut self) -> Result<(), IoError> {
-        self.port = Some(open_port(&self.path, self.baud)?);
+        let port = open_port(&self.path, self.baud)?;
+        self.opened(port);
         Ok(())
     }
 
@@ -208,7 +225,7 @@ impl RobotIo for SerialLink {
             self.reopens += 1;
             match open_port(&self.path, self.baud) {
                 Ok(p) => {
-                    self.port = Some(p);
+                    self.opened(p);
                     self.ep.reset_rx();
                 }
                 Err(_) => self.next_reopen_ns = now_ns + 1_000_000_000,
@@ -259,7 +276,9 @@ impl RobotIo for SerialLink {
             let Some(port) = self.port.as_mut() else {
                 return;
             };
+            self.last_resort.before_command(&mut self.ep);
             let n = self.ep.frame(m, now_ns / 1000, &mut frame);
+            self.last_resort.after_command(&self.ep);
             match write_frame(port.as_mut(), &frame[..n]) {
                 WriteOutcome::Sent => {}
                 WriteOutcome::Dropped => self.tx_dropped += 1,
@@ -284,15 +303,14 @@ impl RobotIo for SerialLink {
     }
 
     fn close(&mut self) {
+        self.last_resort.disarm();
         if let Some(port) = self.port.as_mut() {
             // A last zero command, then let go.
             let mut frame = [0u8; MAX_FRAME + 1];
-            let zero = Message::Command(Command {
-                velocity: [0.0; 3],
-                runtime_mode: Mode::Idle as u8,
-                flags: Command::FLAG_ZERO,
-            });
-            let n = self.ep.frame(&zero, crate::now_us(), &mut frame);
+            self.last_resort.before_command(&mut self.ep);
+            let n = self
+                .ep
+                .frame(&zero_command(Mode::Idle), crate::now_us(), &mut frame);
             let _ = write_frame(port.as_mut(), &frame[..n]);
             let _ = port.flush();
         }

@@ -48,6 +48,18 @@ impl Endpoint {
         self.streams.iter_mut().for_each(Stream::reset);
     }
 
+    /// The sequence number the next packet of type `ty` will carry.
+    pub fn tx_seq(&self, ty: MsgType) -> u32 {
+        self.tx_seq[ty.index()]
+    }
+
+    /// Sets the sequence number the next packet of type `ty` carries (a
+    /// link whose packets of that type were also sent by another writer,
+    /// e.g. the panic hook's last-resort zero command, skips theirs).
+    pub fn set_tx_seq(&mut self, ty: MsgType, seq: u32) {
+        self.tx_seq[ty.index()] = seq;
+    }
+
     fn next_seq(&mut self, ty: MsgType) -> u32 {
         let s = self.tx_seq[ty.index()];
         self.tx_seq[ty.index()] = s.wrapping_add(1);

@@ -13,7 +13,9 @@
 //! then ramps the command to zero at its limits (as `dreamflow loop`,
 //! `guard::install_stop_signals`, `RampDown`) and sends it; a panic in the
 //! loop or the ramp still sends the zero command to every device
-//! (`guard::guarded`). The status line carries the recorder's counters. SIGUSR1 presses the operator's e-stop
+//! (`guard::guarded`), and before that the panic hook writes one zero
+//! command straight to the robot link (`dreamflow_io::last_resort`), for a
+//! panic on any thread. The status line carries the recorder's counters. SIGUSR1 presses the operator's e-stop
 //! (the loop latches Fault and ramps to zero, the link's Mode packets
 //! carry the e-stop, the robot enters EStop); SIGUSR2 releases it and
 //! resets the fault.
@@ -80,13 +82,30 @@ pub fn run(config: &Path, seconds: Option<f64>) -> Result<(), String> {
     // same tick.
     let mut devices: Vec<Box<dyn RobotIo>> = vec![Box::new(OperatorLatch::new(&ESTOP, &RESET))];
     let late_us = (cfg.io.late_ms * 1000.0) as u64;
-    match (&cfg.io.serial, &cfg.io.can) {
-        (Some(p), _) => devices.push(Box::new(SerialLink::new(p, cfg.io.baud, late_us))),
-        (None, Some(i)) => devices.push(Box::new(CanLink::socketcan(i, late_us))),
+    let last_resort = match (&cfg.io.serial, &cfg.io.can) {
+        (Some(p), _) => {
+            let link = SerialLink::new(p, cfg.io.baud, late_us);
+            let lr = link.last_resort();
+            devices.push(Box::new(link));
+            lr
+        }
+        (None, Some(i)) => {
+            let link = CanLink::socketcan(i, late_us);
+            let lr = link.last_resort();
+            devices.push(Box::new(link));
+            lr
+        }
         (None, None) => {
             return Err("io.serial: missing: no robot link configured (io.serial or io.can)".into())
         }
-    }
+    };
+    // The panic hook's first action, wherever a panic happens (the loop,
+    // the printer thread, the recorder's writer): a zero command written
+    // straight to the robot link through a second handle on its device
+    // (`dreamflow_io::last_resort`), before any unwinding.
+    dreamflow_control::guard::set_last_resort(move || {
+        last_resort.send_zero();
+    });
     let source =
         match (&cfg.io.map_udp, &cfg.io.map_file) {
             (Some(a), _) => MapSource::Udp(a.clone()),

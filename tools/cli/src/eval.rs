@@ -18,7 +18,6 @@ use dreamflow_sim::episode::{metrics, EpisodeConfig, EpisodeRecord};
 use dreamflow_sim::scenario::Scenario;
 use dreamflow_sim::{planner, Pose, Robot};
 use dreamflow_testkit::rng::SplitMix64;
-use dreamflow_testkit::AlignedBuf;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -261,7 +260,7 @@ pub fn evaluate(
     bar: Option<&ProgressBar>,
     keep_poses: &[usize],
 ) -> Result<(Evaluation, Vec<Drawn>), String> {
-    let buf = AlignedBuf::read(weights).map_err(|e| format!("{}: {e}", weights.display()))?;
+    let buf = crate::files::read_weights(weights)?;
     let file = WeightFile::parse(buf.bytes()).map_err(|e| format!("{}: {e}", weights.display()))?;
     let model_id = file.config.model_id_str().to_string();
     let next = AtomicUsize::new(0);

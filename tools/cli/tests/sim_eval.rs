@@ -140,6 +140,12 @@ fn bad_arguments_are_refused_with_the_flag_named() {
             "unknown scenario",
         ),
         (vec!["--weights", "/nonexistent.dfw"], "/nonexistent.dfw"),
+        // A weight path that is not a regular file is refused through the
+        // same capped reader as every other command (not read unbounded).
+        (
+            vec!["--weights", d.to_str().unwrap()],
+            "weight file is not a regular file",
+        ),
     ] {
         let mut a = vec!["sim", "eval"];
         a.extend(args);
