@@ -430,21 +430,32 @@ struct Rig {
 
 impl Rig {
     fn start(name: &str) -> Rig {
-        Self::start_with(name, false)
+        Self::start_with(name, false, None)
     }
 
     /// With `map_file`, the map comes from a file `stub maps --out` wrote
-    /// (`io.map_file`) instead of the UDP stream.
-    fn start_with(name: &str, map_file: bool) -> Rig {
+    /// (`io.map_file`) instead of the UDP stream. With `policy`, the
+    /// runtime runs those weights at that policy rate (`rates.policy_every`)
+    /// instead of the int8 test fixture.
+    fn start_with(name: &str, map_file: bool, policy: Option<(PathBuf, u32)>) -> Rig {
         let dir = std::env::temp_dir().join(format!("dreamflow-hil-{name}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let weights = dir.join("fixture.dfw");
-        let out = Command::new(bin())
-            .args(["fixture", "--dtype", "int8", "--out"])
-            .arg(&weights)
-            .output()
-            .unwrap();
-        assert!(out.status.success());
+        let (weights, rates) = match policy {
+            Some((w, every)) => (
+                w,
+                format!("[rates]\nloop_hz = 50.0\npolicy_every = {every}\n"),
+            ),
+            None => {
+                let weights = dir.join("fixture.dfw");
+                let out = Command::new(bin())
+                    .args(["fixture", "--dtype", "int8", "--out"])
+                    .arg(&weights)
+                    .output()
+                    .unwrap();
+                assert!(out.status.success());
+                (weights, String::new())
+            }
+        };
         let (a, b) = (pty(), pty());
         let (runtime_path, robot_path) = (a.path.clone(), b.path.clone());
         let relay = Relay {
@@ -507,7 +518,7 @@ impl Rig {
         std::fs::write(
             &cfg,
             format!(
-                "[io]\nweights = {:?}\nserial = {runtime_path:?}\n{map_key}\nlog = {:?}\n[goal]\nposition = [{goal}]\n[operator]\nenable = true\n",
+                "{rates}[io]\nweights = {:?}\nserial = {runtime_path:?}\n{map_key}\nlog = {:?}\n[goal]\nposition = [{goal}]\n[operator]\nenable = true\n",
                 weights.display().to_string(),
                 dir.join("run.dflog").display().to_string()
             ),
@@ -829,12 +840,56 @@ fn sigterm_ramps_dreamflow_run_to_zero_and_the_zero_reaches_the_robot() {
     assert!(stopped.contains("recorded"), "{stopped}");
 }
 
+/// The shipped policy's weight file and the policy rate its `loop.toml`
+/// says it was trained for.
+fn shipped_policy() -> (PathBuf, u32) {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../weights/dreamflow-go2-v1");
+    let toml = std::fs::read_to_string(dir.join("loop.toml")).unwrap();
+    let every = toml
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("policy_every"))
+        .and_then(|v| v.trim().trim_start_matches('=').trim().parse().ok())
+        .expect("policy_every in loop.toml");
+    (dir.join("dreamflow-go2-v1-int8.dfw"), every)
+}
+
+#[test]
+fn the_trained_policy_drives_the_stub_robot_to_its_goal_over_the_link() {
+    // The shipped, trained int8 policy (weights/dreamflow-go2-v1) at its
+    // trained policy rate, in `dreamflow run --config`, with the stub robot
+    // on a pseudo-terminal and the stub map feed over UDP (no fault
+    // injected): the stub robot's episode must end in success at the
+    // scenario's goal, without a collision.
+    let (weights, every) = shipped_policy();
+    let rig = Rig::start_with("trained", false, Some((weights, every)));
+    let robot = rig.robot.as_ref().unwrap();
+    let end = robot.wait_line("the episode's end", |l| l.contains("episode ended"), 180);
+    println!("{end}");
+    let runtime = rig.runtime();
+    if let Some(l) = runtime.last(|l| l.starts_with("status")) {
+        println!("{l}");
+    }
+    assert!(end.contains("episode ended: success"), "{end}");
+    assert!(end.ends_with(" 0 collisions"), "{end}");
+    // It was the policy that drove: the runtime was Active with non-zero
+    // commands on the wire, and no frame was lost or damaged on the way.
+    assert!(rig
+        .seen()
+        .lock()
+        .unwrap()
+        .commands
+        .iter()
+        .any(|(_, v, m)| active(v, *m)));
+    let status = runtime.last(|l| l.starts_with("status")).unwrap();
+    assert_eq!(counter(&status, "serial", "crc"), 0, "{status}");
+}
+
 #[test]
 fn a_map_from_a_file_drives_the_loop_to_active() {
     // `stub maps --out` writes one map of the start's surroundings;
     // `dreamflow run` takes it through io.map_file (never ageing) and,
     // with the stub robot on the serial link, reaches Active.
-    let rig = Rig::start_with("mapfile", true);
+    let rig = Rig::start_with("mapfile", true, None);
     let t0 = Instant::now();
     wait_command(
         rig.seen(),
