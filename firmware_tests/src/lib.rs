@@ -3,7 +3,10 @@
 //! Tests that prove real-time properties by counting deterministic things,
 //! never by timing: heap allocations per tick ([`CountingAlloc`]) and
 //! instructions per tick under callgrind ([`input_class`] and the
-//! `tick_count` binary). Timing lives in `tools/bench`.
+//! `tick_count` binary). Timing lives in `tools/bench`. [`pty`] holds the
+//! pseudo-terminal pairs of the serial-link tests.
+
+pub mod pty;
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;

@@ -15,13 +15,13 @@
 //! Timing-independent: every wait is bounded by a generous timeout and the
 //! assertions are on behaviour (modes, zero commands, counters).
 
+use dreamflow_firmware_tests::pty::{pty, read_fd, write_fd, Pty};
 use dreamflow_link::can::Direction;
 use dreamflow_link::endpoint::Endpoint;
 use dreamflow_link::heightmap;
 use dreamflow_link::msg::Message;
 use std::io::{BufRead, BufReader};
 use std::net::UdpSocket;
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -47,78 +47,6 @@ fn bin() -> PathBuf {
         assert!(status.success());
     }
     p
-}
-
-/// A pseudo-terminal pair: the master (ours) and the slave's path. The
-/// slave stays open here too, so that the master never reads EIO while the
-/// process on the slave side is down.
-struct Pty {
-    master: OwnedFd,
-    _slave: OwnedFd,
-    path: String,
-}
-
-fn pty() -> Pty {
-    let (mut m, mut s) = (0, 0);
-    let mut name = [0 as libc::c_char; 128];
-    // SAFETY: valid pointers; openpty fills the two fds and the name.
-    let r = unsafe {
-        libc::openpty(
-            &mut m,
-            &mut s,
-            name.as_mut_ptr(),
-            std::ptr::null(),
-            std::ptr::null(),
-        )
-    };
-    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
-    // SAFETY: fds just returned by openpty, owned from here on.
-    let (master, slave) = unsafe { (OwnedFd::from_raw_fd(m), OwnedFd::from_raw_fd(s)) };
-    // Raw mode on the slave (no echo, no line discipline), non-blocking
-    // master.
-    unsafe {
-        let mut t: libc::termios = std::mem::zeroed();
-        libc::tcgetattr(slave.as_raw_fd(), &mut t);
-        libc::cfmakeraw(&mut t);
-        libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &t);
-        let fl = libc::fcntl(master.as_raw_fd(), libc::F_GETFL);
-        libc::fcntl(master.as_raw_fd(), libc::F_SETFL, fl | libc::O_NONBLOCK);
-    }
-    // SAFETY: name is NUL-terminated by openpty.
-    let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }
-        .to_string_lossy()
-        .into_owned();
-    Pty {
-        master,
-        _slave: slave,
-        path,
-    }
-}
-
-fn read_fd(fd: &OwnedFd, buf: &mut [u8]) -> usize {
-    // SAFETY: valid fd and buffer.
-    let n = unsafe { libc::read(fd.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len()) };
-    n.max(0) as usize
-}
-
-fn write_fd(fd: &OwnedFd, bytes: &[u8]) {
-    let mut off = 0;
-    let t0 = Instant::now();
-    while off < bytes.len() && t0.elapsed() < Duration::from_millis(200) {
-        // SAFETY: valid fd and buffer.
-        let n = unsafe {
-            libc::write(
-                fd.as_raw_fd(),
-                bytes[off..].as_ptr().cast(),
-                bytes.len() - off,
-            )
-        };
-        if n > 0 {
-            off += n as usize;
-        } else {
-            thread::sleep(Duration::from_millis(1));
-        }
-    }
 }
 
 /// What the serial relay does to the frames from the robot.
@@ -869,8 +797,19 @@ fn the_trained_policy_drives_the_stub_robot_to_its_goal_over_the_link() {
     if let Some(l) = runtime.last(|l| l.starts_with("status")) {
         println!("{l}");
     }
-    assert!(end.contains("episode ended: success"), "{end}");
-    assert!(end.ends_with(" 0 collisions"), "{end}");
+    let context = || {
+        format!(
+            "robot:\n{}\nruntime:\n{}",
+            robot.lines.lock().unwrap().join("\n"),
+            runtime.lines.lock().unwrap().join("\n")
+        )
+    };
+    assert!(
+        end.contains("episode ended: success"),
+        "{end}\n{}",
+        context()
+    );
+    assert!(end.ends_with(" 0 collisions"), "{end}\n{}", context());
     // It was the policy that drove: the runtime was Active with non-zero
     // commands on the wire, and no frame was lost or damaged on the way.
     assert!(rig

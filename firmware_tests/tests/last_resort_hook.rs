@@ -8,45 +8,13 @@ use dreamflow_control::controller::StepOutput;
 use dreamflow_control::guard::{self, zero_output};
 use dreamflow_control::robot::RobotIo;
 use dreamflow_control::safety::Mode;
+use dreamflow_firmware_tests::pty::{pty, read_fd};
 use dreamflow_io::serial::SerialLink;
 use dreamflow_link::can::Direction;
 use dreamflow_link::endpoint::Endpoint;
 use dreamflow_link::msg::{Command, Message};
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::os::fd::OwnedFd;
 use std::time::{Duration, Instant};
-
-/// A pty pair in raw mode: (master, slave kept open, slave path).
-fn pty() -> (OwnedFd, OwnedFd, String) {
-    let (mut m, mut s) = (0, 0);
-    let mut name = [0 as libc::c_char; 128];
-    // SAFETY: valid pointers; openpty fills the two fds and the name.
-    let r = unsafe {
-        libc::openpty(
-            &mut m,
-            &mut s,
-            name.as_mut_ptr(),
-            std::ptr::null(),
-            std::ptr::null(),
-        )
-    };
-    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
-    // SAFETY: fds just returned by openpty, owned from here on.
-    let (master, slave) = unsafe { (OwnedFd::from_raw_fd(m), OwnedFd::from_raw_fd(s)) };
-    // SAFETY: termios calls on fds we own; O_NONBLOCK on the master.
-    unsafe {
-        let mut t: libc::termios = std::mem::zeroed();
-        libc::tcgetattr(slave.as_raw_fd(), &mut t);
-        libc::cfmakeraw(&mut t);
-        libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &t);
-        let fl = libc::fcntl(master.as_raw_fd(), libc::F_GETFL);
-        libc::fcntl(master.as_raw_fd(), libc::F_SETFL, fl | libc::O_NONBLOCK);
-    }
-    // SAFETY: openpty wrote a NUL-terminated name.
-    let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }
-        .to_string_lossy()
-        .into_owned();
-    (master, slave, path)
-}
 
 /// Reads what the master has for up to `wait` and returns the command
 /// packets the robot's side accepts: (seq, command).
@@ -55,10 +23,9 @@ fn commands(master: &OwnedFd, ep: &mut Endpoint, wait: Duration) -> Vec<(u32, Co
     let t0 = Instant::now();
     let mut buf = [0u8; 4096];
     while t0.elapsed() < wait {
-        // SAFETY: reading into a buffer we own from an fd we own.
-        let n = unsafe { libc::read(master.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len()) };
+        let n = read_fd(master, &mut buf);
         if n > 0 {
-            ep.on_bytes(&buf[..n as usize], 0, |h, m| {
+            ep.on_bytes(&buf[..n], 0, |h, m| {
                 if let Message::Command(c) = m {
                     got.push((h.seq, c));
                 }
@@ -72,8 +39,9 @@ fn commands(master: &OwnedFd, ep: &mut Endpoint, wait: Duration) -> Vec<(u32, Co
 
 #[test]
 fn a_panic_anywhere_puts_a_zero_command_on_the_serial_line() {
-    let (master, _slave, path) = pty();
-    let mut link = SerialLink::new(&path, 921_600, 0);
+    let tty = pty();
+    let (master, path) = (&tty.master, &tty.path);
+    let mut link = SerialLink::new(path, 921_600, 0);
     link.open().expect("open the pty");
     let lr = link.last_resort();
     assert!(lr.armed());
@@ -89,7 +57,7 @@ fn a_panic_anywhere_puts_a_zero_command_on_the_serial_line() {
     };
     link.send(0, &moving);
     let mut robot = Endpoint::new(Direction::ToRuntime, 0);
-    let before = commands(&master, &mut robot, Duration::from_millis(200));
+    let before = commands(master, &mut robot, Duration::from_millis(200));
     assert_eq!(before.len(), 1);
     assert_eq!(before[0].1.velocity, [0.5, 0.0, 0.2]);
 
@@ -97,7 +65,7 @@ fn a_panic_anywhere_puts_a_zero_command_on_the_serial_line() {
     assert!(joined.is_err());
     assert_eq!(guard::panics(), 1);
     assert_eq!(lr.sent(), 1);
-    let zero = commands(&master, &mut robot, Duration::from_millis(200));
+    let zero = commands(master, &mut robot, Duration::from_millis(200));
     assert_eq!(zero.len(), 1, "{zero:?}");
     let (seq, c) = zero[0];
     assert_eq!(seq, before[0].0 + 1);
@@ -107,7 +75,7 @@ fn a_panic_anywhere_puts_a_zero_command_on_the_serial_line() {
 
     // The link's next command follows the hook's, accepted, not a duplicate.
     link.send(0, &moving);
-    let after = commands(&master, &mut robot, Duration::from_millis(200));
+    let after = commands(master, &mut robot, Duration::from_millis(200));
     assert_eq!(after.len(), 1);
     assert_eq!(after[0].0, seq + 1);
     assert_eq!(robot.counters.duplicates, 0);
