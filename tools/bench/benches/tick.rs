@@ -6,9 +6,8 @@
 //! Reproduce: `cargo bench -p dreamflow-bench --bench tick`
 //! (`DREAMFLOW_BENCH_TICKS=N` changes the samples per configuration).
 
-use dreamflow_bench::{cpu_model, pin_to_cpu, us, write_section, Stats};
-use dreamflow_core::kernels::Weights;
-use dreamflow_core::{Dtype, KernelPath, NetworkId, Policy, WeightFile};
+use dreamflow_bench::{cpu_model, pin_to_cpu, us, weight_bytes_per_tick, write_section, Stats};
+use dreamflow_core::{Dtype, KernelPath, Policy, WeightFile};
 use dreamflow_testkit::fixture::{paper_spec, FloatModel, InputGen};
 use dreamflow_testkit::AlignedBuf;
 use std::hint::black_box;
@@ -152,33 +151,6 @@ fn main() {
         Ok(()) => println!("written to {}", doc.display()),
         Err(e) => println!("could not write {}: {e}", doc.display()),
     }
-}
-
-/// Bytes of weights one tick reads (the CFM's K times).
-fn weight_bytes_per_tick(p: &Policy<'_>) -> u64 {
-    let mut total = 0u64;
-    for id in NetworkId::ALL {
-        let net: u64 = p
-            .network(id)
-            .layers
-            .iter()
-            .map(|l| {
-                let (r, c) = l.weights.shape();
-                let size = match l.weights {
-                    Weights::F32(_) => 4,
-                    Weights::F16(_) => 2,
-                    Weights::I8 { .. } => 1,
-                };
-                (r * c * size) as u64
-            })
-            .sum();
-        total += if id == NetworkId::Cfm {
-            net * p.config().cfm_steps as u64
-        } else {
-            net
-        };
-    }
-    total
 }
 
 /// Median time of each stage on the detected path, per dtype.

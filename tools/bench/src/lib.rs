@@ -1,8 +1,15 @@
 //! # dreamflow-bench
 //!
-//! Shared pieces of the benchmarks: latency statistics, CPU pinning and the
-//! section writer for `docs/benchmarks.md`. Benchmarks time; tests count.
+//! Shared pieces of the benchmarks: latency statistics, CPU pinning, the
+//! weight bytes a tick reads, the section writer for `docs/benchmarks.md`,
+//! machine probes ([`probes`]) and the latency picture ([`svg`]).
+//! Benchmarks time; tests count.
 
+pub mod probes;
+pub mod svg;
+
+use dreamflow_core::kernels::Weights;
+use dreamflow_core::{NetworkId, Policy};
 use std::time::Duration;
 
 /// Latency statistics over a set of samples.
@@ -14,6 +21,8 @@ pub struct Stats {
     pub median: Duration,
     /// 99th percentile.
     pub p99: Duration,
+    /// 99.9th percentile.
+    pub p999: Duration,
     /// Maximum.
     pub max: Duration,
     /// Mean.
@@ -32,6 +41,7 @@ impl Stats {
             n,
             median: at(0.5),
             p99: at(0.99),
+            p999: at(0.999),
             max: samples[n - 1],
             mean: total / n as u32,
         }
@@ -83,4 +93,31 @@ pub fn cpu_model() -> String {
                 .map(|s| s.trim().to_string())
         })
         .unwrap_or_else(|| std::env::consts::ARCH.to_string())
+}
+
+/// Bytes of weights one tick reads (the CFM's K times).
+pub fn weight_bytes_per_tick(p: &Policy<'_>) -> u64 {
+    let mut total = 0u64;
+    for id in NetworkId::ALL {
+        let net: u64 = p
+            .network(id)
+            .layers
+            .iter()
+            .map(|l| {
+                let (r, c) = l.weights.shape();
+                let size = match l.weights {
+                    Weights::F32(_) => 4,
+                    Weights::F16(_) => 2,
+                    Weights::I8 { .. } => 1,
+                };
+                (r * c * size) as u64
+            })
+            .sum();
+        total += if id == NetworkId::Cfm {
+            net * p.config().cfm_steps as u64
+        } else {
+            net
+        };
+    }
+    total
 }

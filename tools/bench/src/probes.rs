@@ -1,0 +1,237 @@
+//! Machine probes for the floors the peers benchmark reports: the read
+//! bandwidth of a buffer that stays in L2, and the peak multiply-add rates
+//! of f32 FMA and int8 dot-product (VNNI) instructions on one core. Each
+//! probe runs on the calling thread (pin it first) and reports the best of
+//! several repetitions, the rate the core reaches when nothing disturbs it.
+
+use std::hint::black_box;
+use std::time::Instant;
+
+/// What a probe measured.
+#[derive(Clone, Debug)]
+pub struct Probe {
+    /// Rate in units per second (bytes/s for bandwidth, MAC/s for peaks).
+    pub rate: f64,
+    /// The instructions the probe used.
+    pub how: &'static str,
+}
+
+/// Best-of-`reps` rate of `run`, which returns the units of work it did.
+fn best(reps: usize, mut run: impl FnMut() -> f64) -> f64 {
+    run(); // warm-up: caches, page faults, frequency
+    (0..reps)
+        .map(|_| {
+            let t0 = Instant::now();
+            let work = run();
+            work / t0.elapsed().as_secs_f64()
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Read bandwidth of a `kib`-KiB buffer read again and again (pick a size
+/// well inside L2 and above L1), in bytes per second.
+pub fn read_bandwidth(kib: usize) -> Probe {
+    let buf = vec![1.0f32; kib * 1024 / 4];
+    let passes = (256 * 1024 * 1024 / (kib * 1024)).max(1);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            let rate = best(5, || {
+                for _ in 0..passes {
+                    // SAFETY: avx512f was detected above.
+                    black_box(unsafe { x86::sum_avx512(black_box(&buf)) });
+                }
+                (passes * buf.len() * 4) as f64
+            });
+            return Probe {
+                rate,
+                how: "AVX-512 loads (vaddps zmm, 8 accumulators)",
+            };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            let rate = best(5, || {
+                for _ in 0..passes {
+                    // SAFETY: avx2 was detected above.
+                    black_box(unsafe { x86::sum_avx2(black_box(&buf)) });
+                }
+                (passes * buf.len() * 4) as f64
+            });
+            return Probe {
+                rate,
+                how: "AVX2 loads (vaddps ymm, 8 accumulators)",
+            };
+        }
+    }
+    let rate = best(5, || {
+        for _ in 0..passes {
+            black_box(sum_portable(black_box(&buf)));
+        }
+        (passes * buf.len() * 4) as f64
+    });
+    Probe {
+        rate,
+        how: "portable loop (compiler-vectorized)",
+    }
+}
+
+fn sum_portable(buf: &[f32]) -> f32 {
+    let mut acc = [0f32; 16];
+    for c in buf.chunks_exact(16) {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += v;
+        }
+    }
+    acc.iter().sum()
+}
+
+/// Peak f32 multiply-adds per second (FMA on the widest vectors this CPU
+/// has), or `None` without FMA.
+pub fn fma_peak() -> Option<Probe> {
+    const ITERS: usize = 4_000_000;
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: avx512f was detected above.
+            let rate = best(5, || unsafe { x86::fma_avx512(ITERS) });
+            return Some(Probe {
+                rate,
+                how: "vfmadd231ps zmm, 12 independent chains",
+            });
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: avx2 and fma were detected above.
+            let rate = best(5, || unsafe { x86::fma_avx2(ITERS) });
+            return Some(Probe {
+                rate,
+                how: "vfmadd231ps ymm, 12 independent chains",
+            });
+        }
+    }
+    let _ = ITERS;
+    None
+}
+
+/// Peak int8 multiply-adds per second (`vpdpbusd`, AVX-512 VNNI), or
+/// `None` on a CPU without it.
+pub fn vnni_peak() -> Option<Probe> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512vnni")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+        {
+            // SAFETY: avx512vnni and avx512bw were detected above.
+            let rate = best(5, || unsafe { x86::vnni_avx512(4_000_000) });
+            return Some(Probe {
+                rate,
+                how: "vpdpbusd zmm, 12 independent chains",
+            });
+        }
+    }
+    None
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+
+    /// Sum of `buf` (length a multiple of 128) with 8 zmm accumulators.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn sum_avx512(buf: &[f32]) -> f32 {
+        let mut acc = [_mm512_setzero_ps(); 8];
+        for c in buf.chunks_exact(128) {
+            for (k, a) in acc.iter_mut().enumerate() {
+                // SAFETY: 16 floats at offset 16k lie inside the 128-float chunk.
+                *a = _mm512_add_ps(*a, unsafe { _mm512_loadu_ps(c.as_ptr().add(16 * k)) });
+            }
+        }
+        let mut s = _mm512_setzero_ps();
+        for a in acc {
+            s = _mm512_add_ps(s, a);
+        }
+        _mm512_reduce_add_ps(s)
+    }
+
+    /// Sum of `buf` (length a multiple of 64) with 8 ymm accumulators.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn sum_avx2(buf: &[f32]) -> f32 {
+        let mut acc = [_mm256_setzero_ps(); 8];
+        for c in buf.chunks_exact(64) {
+            for (k, a) in acc.iter_mut().enumerate() {
+                // SAFETY: 8 floats at offset 8k lie inside the 64-float chunk.
+                *a = _mm256_add_ps(*a, unsafe { _mm256_loadu_ps(c.as_ptr().add(8 * k)) });
+            }
+        }
+        let mut out = [0f32; 8];
+        for a in acc {
+            let mut v = [0f32; 8];
+            // SAFETY: `v` holds 8 floats.
+            unsafe { _mm256_storeu_ps(v.as_mut_ptr(), a) };
+            for (o, x) in out.iter_mut().zip(v) {
+                *o += x;
+            }
+        }
+        out.iter().sum()
+    }
+
+    /// `iters` rounds of 12 independent zmm FMAs; returns the MACs done.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn fma_avx512(iters: usize) -> f64 {
+        let mut acc = [_mm512_set1_ps(0.0); 12];
+        let a = _mm512_set1_ps(core::hint::black_box(0.999_999));
+        let b = _mm512_set1_ps(core::hint::black_box(1e-7));
+        for _ in 0..iters {
+            for x in acc.iter_mut() {
+                *x = _mm512_fmadd_ps(*x, a, b);
+            }
+        }
+        let mut s = _mm512_setzero_ps();
+        for x in acc {
+            s = _mm512_add_ps(s, x);
+        }
+        core::hint::black_box(_mm512_reduce_add_ps(s));
+        (iters * 12 * 16) as f64
+    }
+
+    /// `iters` rounds of 12 independent ymm FMAs; returns the MACs done.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn fma_avx2(iters: usize) -> f64 {
+        let mut acc = [_mm256_set1_ps(0.0); 12];
+        let a = _mm256_set1_ps(core::hint::black_box(0.999_999));
+        let b = _mm256_set1_ps(core::hint::black_box(1e-7));
+        for _ in 0..iters {
+            for x in acc.iter_mut() {
+                *x = _mm256_fmadd_ps(*x, a, b);
+            }
+        }
+        let mut out = 0f32;
+        for x in acc {
+            let mut v = [0f32; 8];
+            // SAFETY: `v` holds 8 floats.
+            unsafe { _mm256_storeu_ps(v.as_mut_ptr(), x) };
+            out += v.iter().sum::<f32>();
+        }
+        core::hint::black_box(out);
+        (iters * 12 * 8) as f64
+    }
+
+    /// `iters` rounds of 12 independent `vpdpbusd` (64 u8 x i8 products
+    /// each); returns the MACs done.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub unsafe fn vnni_avx512(iters: usize) -> f64 {
+        let mut acc = [_mm512_setzero_si512(); 12];
+        let a = _mm512_set1_epi8(core::hint::black_box(3));
+        let b = _mm512_set1_epi8(core::hint::black_box(-2));
+        for _ in 0..iters {
+            for x in acc.iter_mut() {
+                *x = _mm512_dpbusd_epi32(*x, a, b);
+            }
+        }
+        let mut s = _mm512_setzero_si512();
+        for x in acc {
+            s = _mm512_add_epi32(s, x);
+        }
+        core::hint::black_box(_mm512_reduce_add_epi32(s));
+        (iters * 12 * 64) as f64
+    }
+}
