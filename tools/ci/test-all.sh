@@ -19,6 +19,9 @@
 #      Runtime as a second oracle, the quantization report, rsl_rl policy
 #      checkpoints, the training pipeline's pieces); then the training
 #      pipeline's smoke runs (dreamflow-train part1/part2 --smoke)
+#   7b. the peers benchmark's Python side (tools/bench/python): ruff, and
+#      pytest (its ONNX export of the tick run by ONNX Runtime against
+#      dreamflow stages; the int8 graph quantizes every linear layer)
 #   8. fuzz smoke runs (nightly + cargo-fuzz): the weight-file parser 30 s,
 #      the scenario-file decoders 20 s, the link's frame decoders and the
 #      height-map datagram decoder 15 s each, the flight-log decoder and the
@@ -81,6 +84,10 @@ step "model_export: pytest (parity with PyTorch and ONNX Runtime, rsl_rl checkpo
 # the training tests need the simulator wheel installed above: fail, not skip, without it
 "$VENV/bin/python" -c "import dreamflow_sim" || { echo "the simulator wheel is missing"; exit 1; }
 (cd model_export && DREAMFLOW_BIN="$BIN" "$VENV/bin/python" -m pytest -q -s -p no:cacheprovider)
+
+step "peers benchmark's ONNX export: ruff, pytest (the exported tick in ONNX Runtime vs dreamflow stages)"
+(cd tools/bench/python && "$VENV/bin/ruff" check . && "$VENV/bin/ruff" format --check . \
+  && DREAMFLOW_BIN="$BIN" OMP_NUM_THREADS=1 "$VENV/bin/python" -m pytest -q -s -p no:cacheprovider)
 
 step "training pipeline smoke: part 1 (collection, VAEs, context, CFM and alternatives, Table I, export, runtime parity) and part 2 (PPO, export, dreamflow sim eval)"
 rm -rf target/train-smoke

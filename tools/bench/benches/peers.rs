@@ -17,7 +17,7 @@
 //! `docs/benchmarks.md` and `docs/img/peers-latency.svg`.
 //!
 //! Reproduce: `cargo bench -p dreamflow-bench --bench peers`
-//! (`DREAMFLOW_BENCH_TICKS=N`: samples per configuration, default 3000;
+//! (`DREAMFLOW_BENCH_TICKS=N`: samples per configuration, default 10000;
 //! `DREAMFLOW_VENV`: the Python venv, default `~/.cache/dreamflow/venv`;
 //! `ORT_DYLIB_PATH`: libonnxruntime, default the venv's onnxruntime wheel).
 //! A peer that cannot run prints a `SKIP` line with the reason.
@@ -242,7 +242,7 @@ fn main() {
     let ticks: usize = std::env::var("DREAMFLOW_BENCH_TICKS")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(3000);
+        .unwrap_or(10_000);
     let per_round = (ticks / ROUNDS).max(1);
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let model = FloatModel::seeded(paper_spec(1), 1);

@@ -78,6 +78,8 @@ def test_onnx_tick_matches_the_runtime(exported, dreamflow_bin):
 def test_int8_graph_quantizes_every_linear_layer(exported):
     d, dfw, _ = exported
     cfg, _ = peers.load_model(dfw)
+    f32_ops = [n.op_type for n in onnx.load(str(d / "tick-f32.onnx")).graph.node]
+    assert "Cast" not in f32_ops  # the f64 casts before IsInf are gone (tract runs IsInf on f32 only)
     ops = [n.op_type for n in onnx.load(str(d / "tick-int8.onnx")).graph.node]
     layers = {net: len(cfg.networks[net]) for net in ("local_encoder", "context_encoder", "cfm", "actor")}
     uses = layers["local_encoder"] + layers["context_encoder"] + cfg.cfm_steps * layers["cfm"] + layers["actor"]
