@@ -212,6 +212,29 @@ struct Row {
     sorted: Vec<Duration>,
 }
 
+/// Adds a peer's configuration, or its SKIP line when it could not load.
+fn add_peer<'w>(
+    configs: &mut Vec<Config<'w>>,
+    skips: &mut Vec<String>,
+    label: String,
+    dtype: Dtype,
+    runner: Result<Box<dyn Runner + 'w>, String>,
+    ticks: usize,
+) {
+    match runner {
+        Ok(runner) => configs.push(Config {
+            label,
+            who: Who::Peer,
+            dtype,
+            subnormal: false,
+            runner,
+            samples: Vec::with_capacity(ticks),
+            err: 0.0,
+        }),
+        Err(e) => skips.push(format!("SKIP {label}: {e}")),
+    }
+}
+
 fn row(
     label: String,
     who: Who,
@@ -341,18 +364,15 @@ fn main() {
             (Dtype::F32, &g.f32, "f32"),
             (Dtype::I8, &g.int8, "int8 (quantize_dynamic)"),
         ] {
-            match Ort::new(env, file, dims, &hist0) {
-                Ok(r) => configs.push(Config {
-                    label: format!("ONNX Runtime {what}"),
-                    who: Who::Peer,
-                    dtype,
-                    subnormal: false,
-                    runner: Box::new(r),
-                    samples: Vec::with_capacity(ticks),
-                    err: 0.0,
-                }),
-                Err(e) => skips.push(format!("SKIP ONNX Runtime {what}: {e}")),
-            }
+            let r = Ort::new(env, file, dims, &hist0).map(|r| Box::new(r) as Box<dyn Runner>);
+            add_peer(
+                &mut configs,
+                &mut skips,
+                format!("ONNX Runtime {what}"),
+                dtype,
+                r,
+                ticks,
+            );
         }
     }
     // tract.
@@ -363,18 +383,15 @@ fn main() {
                 (Dtype::F32, &g.f32, "f32"),
                 (Dtype::I8, &g.int8, "int8 (the quantize_dynamic graph)"),
             ] {
-                match Tract::new(file, dims, &hist0) {
-                    Ok(r) => configs.push(Config {
-                        label: format!("tract {what}"),
-                        who: Who::Peer,
-                        dtype,
-                        subnormal: false,
-                        runner: Box::new(r),
-                        samples: Vec::with_capacity(ticks),
-                        err: 0.0,
-                    }),
-                    Err(e) => skips.push(format!("SKIP tract {what}: {e}")),
-                }
+                let r = Tract::new(file, dims, &hist0).map(|r| Box::new(r) as Box<dyn Runner>);
+                add_peer(
+                    &mut configs,
+                    &mut skips,
+                    format!("tract {what}"),
+                    dtype,
+                    r,
+                    ticks,
+                );
             }
         }
     }

@@ -33,45 +33,32 @@ fn best(reps: usize, mut run: impl FnMut() -> f64) -> f64 {
 pub fn read_bandwidth(kib: usize) -> Probe {
     let buf = vec![1.0f32; kib * 1024 / 4];
     let passes = (256 * 1024 * 1024 / (kib * 1024)).max(1);
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            let rate = best(5, || {
-                for _ in 0..passes {
-                    // SAFETY: avx512f was detected above.
-                    black_box(unsafe { x86::sum_avx512(black_box(&buf)) });
-                }
-                (passes * buf.len() * 4) as f64
-            });
-            return Probe {
-                rate,
-                how: "AVX-512 loads (vaddps zmm, 8 accumulators)",
-            };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            let rate = best(5, || {
-                for _ in 0..passes {
-                    // SAFETY: avx2 was detected above.
-                    black_box(unsafe { x86::sum_avx2(black_box(&buf)) });
-                }
-                (passes * buf.len() * 4) as f64
-            });
-            return Probe {
-                rate,
-                how: "AVX2 loads (vaddps ymm, 8 accumulators)",
-            };
-        }
-    }
+    let (sum, how) = widest_sum();
     let rate = best(5, || {
         for _ in 0..passes {
-            black_box(sum_portable(black_box(&buf)));
+            // SAFETY: `widest_sum` picked a function this CPU supports.
+            black_box(unsafe { sum(black_box(&buf)) });
         }
         (passes * buf.len() * 4) as f64
     });
-    Probe {
-        rate,
-        how: "portable loop (compiler-vectorized)",
+    Probe { rate, how }
+}
+
+/// The widest summing loop this CPU runs (its target features detected).
+fn widest_sum() -> (unsafe fn(&[f32]) -> f32, &'static str) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return (
+                x86::sum_avx512,
+                "AVX-512 loads (vaddps zmm, 8 accumulators)",
+            );
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return (x86::sum_avx2, "AVX2 loads (vaddps ymm, 8 accumulators)");
+        }
     }
+    (sum_portable, "portable loop (compiler-vectorized)")
 }
 
 fn sum_portable(buf: &[f32]) -> f32 {
