@@ -22,7 +22,7 @@
 //! `ORT_DYLIB_PATH`: libonnxruntime, default the venv's onnxruntime wheel).
 //! A peer that cannot run prints a `SKIP` line with the reason.
 
-use dreamflow_bench::probes::{fma_peak, read_bandwidth, vnni_peak, Probe};
+use dreamflow_bench::probes::{Peaks, Probe};
 use dreamflow_bench::{
     cpu_model, pin_to_cpu, svg, us, weight_bytes_per_tick, write_section, Stats,
 };
@@ -415,9 +415,8 @@ fn main() {
     }
 
     // Probes, then warm-up, then the interleaved rounds.
-    let bw = read_bandwidth(1024);
-    let fma = fma_peak();
-    let vnni = vnni_peak();
+    // Probes before the rounds and after each, best kept.
+    let mut peaks = Peaks::measure(1024);
     for c in configs.iter_mut() {
         let inputs = if c.subnormal { &subnormal } else { &normal };
         c.runner.reset();
@@ -435,7 +434,13 @@ fn main() {
                 c.samples.push(t0.elapsed());
             }
         }
+        peaks.keep_best(Peaks::measure(1024));
     }
+    let Peaks {
+        read: bw,
+        fma,
+        vnni,
+    } = peaks;
     let rust_secs = t_rounds.elapsed().as_secs_f64();
     let mut rows: Vec<Row> = configs
         .into_iter()
@@ -484,12 +489,12 @@ fn main() {
     t.push_str(&format!(
         "Full tick at batch 1 on the seeded paper-size fixture (`FloatModel::seeded(paper_spec(1), 1)`, \
          {macs} multiply-adds), the 16 inputs of `benches/tick.rs` cycled, one thread, {pin}. \
-         Rust configurations: {} ticks each in {ROUNDS} interleaved rounds in one process ({rust_secs:.0} s); \
+         Rust configurations: {} ticks each in {ROUNDS} interleaved rounds in one process ({rust_secs:.0} s with the probes); \
          PyTorch: the same inputs, its two configurations interleaved in {ROUNDS} rounds in its own process, \
          pinned to the same CPU.\n\n\
          CPU: {}. Kernel path: {}. ONNX Runtime: {ort_version}. tract-onnx 0.23.10. {torch_info}.\n\n\
          Command: `cargo bench -p dreamflow-bench --bench peers`\n\n\
-         Probes (best of 5, this run): L2-resident read bandwidth {:.1} GB/s (1 MiB buffer, {}); \
+         Probes (this run, on the pinned CPU, the best of 11 runs of each: one before the rounds and one after each; each run the best of 5): L2-resident read bandwidth {:.1} GB/s (1 MiB buffer, {}); \
          f32 FMA peak {}; int8 VNNI peak {}. Bandwidth floor = weight bytes read per tick / read bandwidth \
          (f32 {:.2} MB: {:.1} us; f16 {:.2} MB: {:.1} us; int8 {:.2} MB: {:.1} us); compute floor = \
          multiply-adds / peak (f32 and f16 on the FMA peak: {}; int8 on the VNNI peak: {}). \

@@ -222,3 +222,43 @@ mod x86 {
         (iters * 12 * 64) as f64
     }
 }
+
+/// All three probes, kept at their best over repeated measurements (a
+/// shared machine's neighbours lower single measurements).
+#[derive(Clone, Debug)]
+pub struct Peaks {
+    /// L2-resident read bandwidth, bytes/s.
+    pub read: Probe,
+    /// f32 FMA peak, MAC/s.
+    pub fma: Option<Probe>,
+    /// int8 VNNI peak, MAC/s.
+    pub vnni: Option<Probe>,
+}
+
+impl Peaks {
+    /// Runs every probe once (the bandwidth one on a `kib`-KiB buffer).
+    pub fn measure(kib: usize) -> Self {
+        Self {
+            read: read_bandwidth(kib),
+            fma: fma_peak(),
+            vnni: vnni_peak(),
+        }
+    }
+
+    /// Keeps the higher rate of each probe.
+    pub fn keep_best(&mut self, other: Self) {
+        fn pick(a: &mut Probe, b: Probe) {
+            if b.rate > a.rate {
+                *a = b;
+            }
+        }
+        pick(&mut self.read, other.read);
+        for (a, b) in [(&mut self.fma, other.fma), (&mut self.vnni, other.vnni)] {
+            match (a.as_mut(), b) {
+                (Some(a), Some(b)) => pick(a, b),
+                (None, b) => *a = b,
+                _ => {}
+            }
+        }
+    }
+}
