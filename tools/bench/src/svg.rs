@@ -5,10 +5,10 @@
 use std::fmt::Write;
 use std::time::Duration;
 
-const W: f64 = 900.0;
+const W: f64 = 1040.0;
 const H: f64 = 480.0;
 const LEFT: f64 = 60.0;
-const RIGHT: f64 = 250.0;
+const RIGHT: f64 = 350.0;
 const TOP: f64 = 30.0;
 const BOTTOM: f64 = 50.0;
 const COLORS: [&str; 12] = [
