@@ -10,7 +10,7 @@
 //! streaming to whatever path they are given, including a device (a test
 //! writes it to `/dev/full`).
 
-use dreamflow_testkit::AlignedBuf;
+use dreamflow_common::AlignedBuf;
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 

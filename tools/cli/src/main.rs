@@ -35,8 +35,8 @@
 
 use clap::{Parser, Subcommand, ValueEnum};
 use dreamflow_core::{Dtype, KernelPath, NetworkId, Policy, WeightFile};
-use dreamflow_testkit::fixture::{paper_spec, small_spec, FloatModel, InputGen};
-use dreamflow_testkit::AlignedBuf;
+use dreamflow_common::fixture::{paper_spec, small_spec, FloatModel, InputGen};
+use dreamflow_common::AlignedBuf;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;

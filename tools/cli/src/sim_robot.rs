@@ -148,8 +148,8 @@ mod tests {
     use dreamflow_control::controller::Controller;
     use dreamflow_core::{Dtype, Policy, WeightFile};
     use dreamflow_sim::{Robot, TrackingModel};
-    use dreamflow_testkit::fixture::{paper_spec, FloatModel};
-    use dreamflow_testkit::AlignedBuf;
+    use dreamflow_common::fixture::{paper_spec, FloatModel};
+    use dreamflow_common::AlignedBuf;
 
     /// Runs the deterministic controller against the simulated robot for
     /// `steps` at the configured loop rate; returns the command bits and

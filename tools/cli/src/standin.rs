@@ -18,8 +18,8 @@ use dreamflow_control::rt::apply_realtime;
 use dreamflow_core::{Dtype, Policy, WeightFile};
 use dreamflow_sim::episode::EpisodeConfig;
 use dreamflow_sim::scenario::Scenario;
-use dreamflow_testkit::fixture::{paper_spec, FloatModel};
-use dreamflow_testkit::AlignedBuf;
+use dreamflow_common::fixture::{paper_spec, FloatModel};
+use dreamflow_common::AlignedBuf;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 

@@ -15,7 +15,7 @@ use crate::map_file::MapFileError;
 use crate::robot::TrackingModel;
 use crate::scenario::{self, Scenario};
 use crate::sensing::{MapSpec, Sensor};
-use dreamflow_testkit::rng::SplitMix64;
+use dreamflow_common::rng::SplitMix64;
 use std::fmt;
 
 /// Values per environment in [`Outputs::state`]:

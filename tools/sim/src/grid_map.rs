@@ -16,7 +16,7 @@
 use crate::robot::Pose;
 use crate::sensing::MapSpec;
 use crate::world::World;
-use dreamflow_testkit::rng::SplitMix64;
+use dreamflow_common::rng::SplitMix64;
 
 /// One layer of a grid_map.
 #[derive(Clone, Debug, PartialEq)]

@@ -339,7 +339,7 @@ impl OcclusionTable {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dreamflow_testkit::rng::SplitMix64;
+    use dreamflow_common::rng::SplitMix64;
     use proptest::prelude::*;
 
     fn all_methods(h: &[f32], hs: f32) -> Vec<Vec<bool>> {

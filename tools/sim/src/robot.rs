@@ -11,7 +11,7 @@
 //! episode).
 
 use crate::world::World;
-use dreamflow_testkit::rng::SplitMix64;
+use dreamflow_common::rng::SplitMix64;
 
 /// Position (m) and heading (rad) in the world frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]

@@ -9,7 +9,7 @@ use crate::map_file::{self, MapFileError, MapMeta};
 use crate::planner::shortest_path;
 use crate::robot::{Pose, TrackingModel};
 use crate::world::World;
-use dreamflow_testkit::rng::SplitMix64;
+use dreamflow_common::rng::SplitMix64;
 
 /// A world with a start and a goal.
 #[derive(Clone, Debug, PartialEq)]

@@ -12,7 +12,7 @@
 use crate::occlusion::{Method, OcclusionTable, Scratch};
 use crate::robot::Pose;
 use crate::world::{World, OUTSIDE_HEIGHT};
-use dreamflow_testkit::rng::SplitMix64;
+use dreamflow_common::rng::SplitMix64;
 use std::sync::Arc;
 
 /// Geometry of one robot-centric map.

@@ -1,55 +1,14 @@
 //! # dreamflow-testkit
 //!
-//! std-side helpers shared by the tests, tools and benchmarks:
-//! - [`writer`]: builds `.dfw` files byte by byte as `docs/weight-file.md`
-//!   describes them (the Rust twin of the Python exporter);
-//! - [`fixture`]: float models with weights drawn from a fixed seed,
-//!   **test fixtures, never trained weights** (their files carry the
-//!   fixture flag and a `fixture-` model id);
-//! - [`AlignedBuf`]: an 8-byte-aligned byte buffer to parse files from;
+//! Helpers for the tests and benchmarks, and only for them (a
+//! dev-dependency everywhere but in test-only crates, see
+//! `docs/architecture.md`):
 //! - [`reference`]: an f64 re-implementation of the pipeline, the oracle
-//!   for the core's stage wiring.
+//!   for the core's stage wiring;
+//! - [`writer`], [`fixture`], [`rng`] and [`AlignedBuf`], re-exported from
+//!   `dreamflow-common` (where the shipped tools get them), so tests keep
+//!   one import path for everything they build files with.
 
-pub mod fixture;
 pub mod reference;
-pub mod rng;
-pub mod writer;
 
-/// Bytes stored in `u64` words, so the start is 8-byte aligned as
-/// [`dreamflow_core::WeightFile::parse`] requires.
-#[derive(Clone, Debug)]
-pub struct AlignedBuf {
-    words: Vec<u64>,
-    len: usize,
-}
-
-impl AlignedBuf {
-    /// Copies bytes into an aligned buffer.
-    pub fn new(bytes: &[u8]) -> Self {
-        let mut words = vec![0u64; bytes.len().div_ceil(8)];
-        for (w, chunk) in words.iter_mut().zip(bytes.chunks(8)) {
-            let mut a = [0u8; 8];
-            a[..chunk.len()].copy_from_slice(chunk);
-            *w = u64::from_le_bytes(a);
-        }
-        Self {
-            words,
-            len: bytes.len(),
-        }
-    }
-
-    /// Reads a file into an aligned buffer.
-    pub fn read(path: impl AsRef<std::path::Path>) -> std::io::Result<Self> {
-        Ok(Self::new(&std::fs::read(path)?))
-    }
-
-    /// The bytes.
-    pub fn bytes(&self) -> &[u8] {
-        let all: &[u8] = bytemuck_bytes(&self.words);
-        &all[..self.len]
-    }
-}
-
-fn bytemuck_bytes(words: &[u64]) -> &[u8] {
-    bytemuck::cast_slice(words)
-}
+pub use dreamflow_common::{fixture, rng, writer, AlignedBuf};
