@@ -25,16 +25,22 @@ extern crate std;
 
 pub mod capacity;
 pub mod error;
+pub mod geometry;
 pub mod kernels;
 pub mod network;
 pub mod policy;
 pub mod preprocess;
+pub mod shape;
+pub mod tensor_name;
 pub mod weight_file;
 
-pub use error::{LoadError, Shape, StageError, TensorName};
+pub use error::{LoadError, StageError};
+pub use geometry::MapGeometry;
 pub use kernels::KernelPath;
 pub use policy::{Policy, TickOutput, TickStatus};
+pub use shape::Shape;
+pub use tensor_name::TensorName;
 pub use weight_file::layout::{
     Activation, ActorInput, Dtype, NetworkId, ObsTermKind, TauEncoding, UnknownPolicy,
 };
-pub use weight_file::{ModelConfig, WeightFile};
+pub use weight_file::{MapConfig, ModelConfig, WeightFile};

@@ -11,6 +11,7 @@ use super::layout::{
 };
 use crate::capacity::*;
 use crate::error::LoadError;
+use crate::geometry::MapGeometry;
 
 /// The plausible range of one floating-point configuration field. Values
 /// outside it are refused at load with [`LoadError::OutOfRange`] naming the
@@ -156,7 +157,10 @@ impl NetworkDecl {
     }
 }
 
-/// Height-map geometry and preprocessing.
+/// The weight file's map block: the height map's geometry (as
+/// [`MapGeometry`] defines it, see [`MapConfig::geometry`]) and its
+/// conditioning (unknown cells, clip, scale). The geometry's fields stay
+/// flat here, as the block stores them.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MapConfig {
     /// Cells along the robot's x axis (forward).
@@ -179,6 +183,17 @@ impl MapConfig {
     /// Number of cells.
     pub fn cells(&self) -> usize {
         self.rows * self.cols
+    }
+
+    /// The map's geometry (size, cell size, placement), without the
+    /// conditioning.
+    pub fn geometry(&self) -> MapGeometry {
+        MapGeometry {
+            rows: self.rows,
+            cols: self.cols,
+            resolution: self.resolution,
+            center: self.center,
+        }
     }
 }
 
@@ -279,7 +294,11 @@ impl ModelConfig {
         total
     }
 
-    /// Parses and validates a configuration block.
+    /// Parses and validates a configuration block, section by section in
+    /// block order (the first fault found is the one reported): the
+    /// dimensions, the tau encoding, the actor's input and output, the map,
+    /// the action scale, the observation terms, the networks, and last the
+    /// widths the sections imply together.
     pub fn parse(b: &[u8]) -> Result<Self, LoadError> {
         if b.len() < CONFIG_LEN {
             return Err(LoadError::Truncated {
@@ -288,246 +307,43 @@ impl ModelConfig {
                 available: b.len() as u64,
             });
         }
+        let f = Fields(b);
         let mut model_id = [0u8; MODEL_ID_LEN];
         model_id.copy_from_slice(&b[off::MODEL_ID..off::MODEL_ID + MODEL_ID_LEN]);
-
-        let dim = |field: &'static str, at: usize, max: usize| -> Result<usize, LoadError> {
-            let v = u16_at(b, at) as usize;
-            if v == 0 {
-                return Err(LoadError::InvalidField { field, value: 0 });
-            }
-            if v > max {
-                return Err(LoadError::CapacityExceeded {
-                    what: field,
-                    value: v as u64,
-                    max: max as u64,
-                });
-            }
-            Ok(v)
-        };
-        let finite = |field: &'static str, at: usize| -> Result<f32, LoadError> {
-            let v = f32_at(b, at);
-            if v.is_finite() {
-                Ok(v)
-            } else {
-                Err(LoadError::InvalidField {
-                    field,
-                    value: v.to_bits() as u64,
-                })
-            }
-        };
-        // Finite first (`InvalidField`), then within its plausible range
-        // (`OutOfRange`).
-        let ranged =
-            |r: &FloatRange, at: usize| -> Result<f32, LoadError> { r.check(finite(r.field, at)?) };
-
-        let latent_dim = dim("latent_dim", off::LATENT_DIM, MAX_LATENT)?;
-        let context_dim = dim("context_dim", off::CONTEXT_DIM, MAX_CONTEXT)?;
-        let obs_dim = dim("obs_dim", off::OBS_DIM, MAX_OBS)?;
-        let history_len = dim("history_len", off::HISTORY_LEN, MAX_HISTORY)?;
-        let cfm_steps = dim("cfm_steps", off::CFM_STEPS, MAX_CFM_STEPS)?;
-        let tau_dim = dim("tau_dim", off::TAU_DIM, MAX_TAU_DIM)?;
-        let tau_encoding = match u8_at(b, off::TAU_ENCODING) {
-            0 => {
-                if tau_dim != 1 {
-                    return Err(LoadError::Inconsistent {
-                        what: "tau_dim for scalar tau encoding",
-                        found: tau_dim as u64,
-                        expected: 1,
-                    });
-                }
-                TauEncoding::Scalar
-            }
-            1 => {
-                if tau_dim % 2 != 0 {
-                    return Err(LoadError::InvalidField {
-                        field: "tau_dim",
-                        value: tau_dim as u64,
-                    });
-                }
-                TauEncoding::Sinusoidal {
-                    max_period: ranged(&ranges::TAU_MAX_PERIOD, off::TAU_MAX_PERIOD)?,
-                }
-            }
-            v => {
-                return Err(LoadError::InvalidField {
-                    field: "tau_encoding",
-                    value: v as u64,
-                })
-            }
-        };
-        let actor_input = match u8_at(b, off::ACTOR_INPUT) {
-            0 => ActorInput::ContextPredicted,
-            1 => ActorInput::ContextLocalPredicted,
-            v => {
-                return Err(LoadError::InvalidField {
-                    field: "actor_input",
-                    value: v as u64,
-                })
-            }
-        };
-        let action_dim = u16_at(b, off::ACTION_DIM) as usize;
-        if action_dim != ACTION_DIM {
-            return Err(LoadError::Inconsistent {
-                what: "action_dim",
-                found: action_dim as u64,
-                expected: ACTION_DIM as u64,
-            });
-        }
-
-        let rows = dim("map_rows", off::MAP_ROWS, MAX_MAP_CELLS)?;
-        let cols = dim("map_cols", off::MAP_COLS, MAX_MAP_CELLS)?;
-        if rows * cols > MAX_MAP_CELLS {
-            return Err(LoadError::CapacityExceeded {
-                what: "map_rows * map_cols",
-                value: (rows * cols) as u64,
-                max: MAX_MAP_CELLS as u64,
-            });
-        }
-        let unknown = match u8_at(b, off::UNKNOWN_POLICY) {
-            0 => UnknownPolicy::Fill(ranged(&ranges::UNKNOWN_FILL, off::UNKNOWN_FILL)?),
-            v => {
-                return Err(LoadError::InvalidField {
-                    field: "unknown_policy",
-                    value: v as u64,
-                })
-            }
-        };
-        let clip_lo = ranged(&ranges::HEIGHT_CLIP_LO, off::HEIGHT_CLIP_LO)?;
-        let clip_hi = ranged(&ranges::HEIGHT_CLIP_HI, off::HEIGHT_CLIP_HI)?;
-        if clip_lo.partial_cmp(&clip_hi) != Some(core::cmp::Ordering::Less) {
-            return Err(LoadError::InvalidField {
-                field: "height_clip_hi",
-                value: clip_hi.to_bits() as u64,
-            });
-        }
-        let map = MapConfig {
-            rows,
-            cols,
-            resolution: ranged(&ranges::MAP_RESOLUTION, off::MAP_RESOLUTION)?,
-            center: [
-                ranged(&ranges::MAP_CENTER_X, off::MAP_CENTER_X)?,
-                ranged(&ranges::MAP_CENTER_Y, off::MAP_CENTER_Y)?,
-            ],
-            unknown,
-            clip: [clip_lo, clip_hi],
-            scale: ranged(&ranges::HEIGHT_SCALE, off::HEIGHT_SCALE)?,
-        };
-        let mut action_scale = [0f32; ACTION_DIM];
-        for (i, s) in action_scale.iter_mut().enumerate() {
-            *s = ranged(&ranges::ACTION_SCALE, off::ACTION_SCALE + 4 * i)?;
-        }
-
-        let n_terms = u16_at(b, off::N_OBS_TERMS) as usize;
-        if n_terms == 0 || n_terms > MAX_OBS_TERMS {
-            return Err(LoadError::CapacityExceeded {
-                what: "n_obs_terms",
-                value: n_terms as u64,
-                max: MAX_OBS_TERMS as u64,
-            });
-        }
-        let mut obs_terms = heapless::Vec::new();
-        let mut obs_sum = 0usize;
-        for t in 0..n_terms {
-            let at = off::OBS_TERMS + t * off::OBS_TERM_LEN;
-            let code = u16_at(b, at);
-            let kind = ObsTermKind::from_code(code).ok_or(LoadError::InvalidField {
-                field: "obs_term.kind",
-                value: code as u64,
-            })?;
-            let size = u16_at(b, at + 2) as usize;
-            if size != kind.size() {
-                return Err(LoadError::Inconsistent {
-                    what: "obs_term.size",
-                    found: size as u64,
-                    expected: kind.size() as u64,
-                });
-            }
-            let term = ObsTerm {
-                kind,
-                size,
-                scale: ranged(&ranges::OBS_SCALE, at + 4)?,
-                clip: ranged(&ranges::OBS_CLIP, at + 8)?,
-            };
-            obs_sum += size;
-            // Capacity is MAX_OBS_TERMS and t < n_terms <= MAX_OBS_TERMS.
-            let _ = obs_terms.push(term);
-        }
-        if obs_sum != obs_dim {
-            return Err(LoadError::Inconsistent {
-                what: "obs_dim (sum of obs_term sizes)",
-                found: obs_dim as u64,
-                expected: obs_sum as u64,
-            });
-        }
-        if obs_dim * history_len > MAX_HISTORY_INPUT {
-            return Err(LoadError::CapacityExceeded {
-                what: "obs_dim * history_len",
-                value: (obs_dim * history_len) as u64,
-                max: MAX_HISTORY_INPUT as u64,
-            });
-        }
-
-        let mut networks: [NetworkDecl; 4] = core::array::from_fn(|_| NetworkDecl {
-            layers: heapless::Vec::new(),
-        });
-        for id in NetworkId::ALL {
-            let at = off::NETWORKS + id as usize * off::NET_DESC_LEN;
-            let n_layers = u8_at(b, at) as usize;
-            if n_layers == 0 || n_layers > MAX_LAYERS {
-                return Err(LoadError::CapacityExceeded {
-                    what: "n_layers",
-                    value: n_layers as u64,
-                    max: MAX_LAYERS as u64,
-                });
-            }
-            for l in 0..n_layers {
-                let la = at + 4 + l * off::LAYER_LEN;
-                let out_dim = u16_at(b, la) as usize;
-                if out_dim == 0 || out_dim > MAX_WIDTH {
-                    return Err(LoadError::CapacityExceeded {
-                        what: "layer out_dim",
-                        value: out_dim as u64,
-                        max: MAX_WIDTH as u64,
-                    });
-                }
-                let code = u8_at(b, la + 2);
-                let activation = Activation::from_code(code).ok_or(LoadError::InvalidField {
-                    field: "layer activation",
-                    value: code as u64,
-                })?;
-                let _ = networks[id as usize].layers.push(LayerDecl {
-                    out_dim,
-                    activation,
-                });
-            }
-        }
+        let dims = Dims::parse(&f)?;
+        let tau_encoding = parse_tau(&f, dims.tau_dim)?;
+        let actor_input = parse_actor_io(&f)?;
+        let map = parse_map(&f)?;
+        let action_scale = parse_action_scale(&f)?;
+        let obs_terms = parse_obs_terms(&f, dims.obs_dim, dims.history_len)?;
+        let networks = parse_networks(&f)?;
         let cfg = Self {
             model_id,
-            latent_dim,
-            context_dim,
-            obs_dim,
-            history_len,
-            cfm_steps,
+            latent_dim: dims.latent_dim,
+            context_dim: dims.context_dim,
+            obs_dim: dims.obs_dim,
+            history_len: dims.history_len,
+            cfm_steps: dims.cfm_steps,
             tau_encoding,
-            tau_dim,
+            tau_dim: dims.tau_dim,
             actor_input,
             map,
             action_scale,
             obs_terms,
             networks,
         };
+        cfg.check_network_widths()?;
+        Ok(cfg)
+    }
+
+    /// Every network's input within its capacity, and its output the width
+    /// the rest of the configuration requires.
+    fn check_network_widths(&self) -> Result<(), LoadError> {
         for id in NetworkId::ALL {
-            let input = cfg.network_input(id);
-            if input > MAX_WIDTH.max(MAX_MAP_CELLS).max(MAX_HISTORY_INPUT) {
-                return Err(LoadError::CapacityExceeded {
-                    what: "network input width",
-                    value: input as u64,
-                    max: MAX_WIDTH as u64,
-                });
-            }
-            let out = cfg.network(id).out_dim();
-            let want = cfg.network_output(id);
+            let (what, max) = input_capacity(id);
+            within(what, self.network_input(id), max)?;
+            let out = self.network(id).out_dim();
+            let want = self.network_output(id);
             if out != want {
                 return Err(LoadError::Inconsistent {
                     what: match id {
@@ -541,6 +357,269 @@ impl ModelConfig {
                 });
             }
         }
-        Ok(cfg)
+        Ok(())
     }
+}
+
+// The CFM's and the actor's inputs are sums of fields each bounded by its
+// own capacity; these sums fit the widest layer input the kernels take.
+const _: () = assert!(MAX_TAU_DIM + MAX_CONTEXT + MAX_LATENT <= MAX_WIDTH);
+const _: () = assert!(MAX_CONTEXT + 2 * MAX_LATENT <= MAX_WIDTH);
+
+/// The capacity a network's input width is checked against, and the name
+/// the error gives it.
+fn input_capacity(id: NetworkId) -> (&'static str, usize) {
+    match id {
+        NetworkId::LocalEncoder => ("local_encoder input width", MAX_MAP_CELLS),
+        NetworkId::ContextEncoder => ("context_encoder input width", MAX_HISTORY_INPUT),
+        NetworkId::Cfm => ("cfm input width", MAX_WIDTH),
+        NetworkId::Actor => ("actor input width", MAX_WIDTH),
+    }
+}
+
+/// The one capacity check of the block: `value <= max`, else
+/// [`LoadError::CapacityExceeded`] naming `what` and the very `max` checked.
+fn within(what: &'static str, value: usize, max: usize) -> Result<usize, LoadError> {
+    if value > max {
+        return Err(LoadError::CapacityExceeded {
+            what,
+            value: value as u64,
+            max: max as u64,
+        });
+    }
+    Ok(value)
+}
+
+/// A count or width field: at least 1 ([`LoadError::InvalidField`] for 0)
+/// and within its capacity ([`within`]).
+fn count(field: &'static str, value: usize, max: usize) -> Result<usize, LoadError> {
+    if value == 0 {
+        return Err(LoadError::InvalidField { field, value: 0 });
+    }
+    within(field, value, max)
+}
+
+/// The block's bytes with typed, checked field readers (the length was
+/// checked once, in [`ModelConfig::parse`]).
+struct Fields<'a>(&'a [u8]);
+
+impl Fields<'_> {
+    /// A `u16` count or width at `at` ([`count`]).
+    fn count(&self, field: &'static str, at: usize, max: usize) -> Result<usize, LoadError> {
+        count(field, u16_at(self.0, at) as usize, max)
+    }
+
+    /// An `f32` at `at` that must be finite ([`LoadError::InvalidField`]).
+    fn finite(&self, field: &'static str, at: usize) -> Result<f32, LoadError> {
+        let v = f32_at(self.0, at);
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(LoadError::InvalidField {
+                field,
+                value: v.to_bits() as u64,
+            })
+        }
+    }
+
+    /// An `f32` at `at`: finite first ([`LoadError::InvalidField`]), then
+    /// within its plausible range ([`LoadError::OutOfRange`]).
+    fn ranged(&self, r: &FloatRange, at: usize) -> Result<f32, LoadError> {
+        r.check(self.finite(r.field, at)?)
+    }
+
+    /// A `u8` code at `at`.
+    fn code(&self, at: usize) -> u8 {
+        u8_at(self.0, at)
+    }
+}
+
+/// The dimensions section.
+struct Dims {
+    latent_dim: usize,
+    context_dim: usize,
+    obs_dim: usize,
+    history_len: usize,
+    cfm_steps: usize,
+    tau_dim: usize,
+}
+
+impl Dims {
+    fn parse(f: &Fields<'_>) -> Result<Self, LoadError> {
+        Ok(Self {
+            latent_dim: f.count("latent_dim", off::LATENT_DIM, MAX_LATENT)?,
+            context_dim: f.count("context_dim", off::CONTEXT_DIM, MAX_CONTEXT)?,
+            obs_dim: f.count("obs_dim", off::OBS_DIM, MAX_OBS)?,
+            history_len: f.count("history_len", off::HISTORY_LEN, MAX_HISTORY)?,
+            cfm_steps: f.count("cfm_steps", off::CFM_STEPS, MAX_CFM_STEPS)?,
+            tau_dim: f.count("tau_dim", off::TAU_DIM, MAX_TAU_DIM)?,
+        })
+    }
+}
+
+/// The tau encoding, consistent with `tau_dim`.
+fn parse_tau(f: &Fields<'_>, tau_dim: usize) -> Result<TauEncoding, LoadError> {
+    match f.code(off::TAU_ENCODING) {
+        0 if tau_dim != 1 => Err(LoadError::Inconsistent {
+            what: "tau_dim for scalar tau encoding",
+            found: tau_dim as u64,
+            expected: 1,
+        }),
+        0 => Ok(TauEncoding::Scalar),
+        1 if !tau_dim.is_multiple_of(2) => Err(LoadError::InvalidField {
+            field: "tau_dim",
+            value: tau_dim as u64,
+        }),
+        1 => Ok(TauEncoding::Sinusoidal {
+            max_period: f.ranged(&ranges::TAU_MAX_PERIOD, off::TAU_MAX_PERIOD)?,
+        }),
+        v => Err(LoadError::InvalidField {
+            field: "tau_encoding",
+            value: v as u64,
+        }),
+    }
+}
+
+/// The actor's input code, and its output width (always [`ACTION_DIM`]).
+fn parse_actor_io(f: &Fields<'_>) -> Result<ActorInput, LoadError> {
+    let actor_input = match f.code(off::ACTOR_INPUT) {
+        0 => ActorInput::ContextPredicted,
+        1 => ActorInput::ContextLocalPredicted,
+        v => {
+            return Err(LoadError::InvalidField {
+                field: "actor_input",
+                value: v as u64,
+            })
+        }
+    };
+    let action_dim = u16_at(f.0, off::ACTION_DIM) as usize;
+    if action_dim != ACTION_DIM {
+        return Err(LoadError::Inconsistent {
+            what: "action_dim",
+            found: action_dim as u64,
+            expected: ACTION_DIM as u64,
+        });
+    }
+    Ok(actor_input)
+}
+
+/// The map section: geometry, unknown-cell policy, clip and scale.
+fn parse_map(f: &Fields<'_>) -> Result<MapConfig, LoadError> {
+    let rows = f.count("map_rows", off::MAP_ROWS, MAX_MAP_CELLS)?;
+    let cols = f.count("map_cols", off::MAP_COLS, MAX_MAP_CELLS)?;
+    within("map_rows * map_cols", rows * cols, MAX_MAP_CELLS)?;
+    let unknown = match f.code(off::UNKNOWN_POLICY) {
+        0 => UnknownPolicy::Fill(f.ranged(&ranges::UNKNOWN_FILL, off::UNKNOWN_FILL)?),
+        v => {
+            return Err(LoadError::InvalidField {
+                field: "unknown_policy",
+                value: v as u64,
+            })
+        }
+    };
+    let clip_lo = f.ranged(&ranges::HEIGHT_CLIP_LO, off::HEIGHT_CLIP_LO)?;
+    let clip_hi = f.ranged(&ranges::HEIGHT_CLIP_HI, off::HEIGHT_CLIP_HI)?;
+    if clip_lo.partial_cmp(&clip_hi) != Some(core::cmp::Ordering::Less) {
+        return Err(LoadError::InvalidField {
+            field: "height_clip_hi",
+            value: clip_hi.to_bits() as u64,
+        });
+    }
+    Ok(MapConfig {
+        rows,
+        cols,
+        resolution: f.ranged(&ranges::MAP_RESOLUTION, off::MAP_RESOLUTION)?,
+        center: [
+            f.ranged(&ranges::MAP_CENTER_X, off::MAP_CENTER_X)?,
+            f.ranged(&ranges::MAP_CENTER_Y, off::MAP_CENTER_Y)?,
+        ],
+        unknown,
+        clip: [clip_lo, clip_hi],
+        scale: f.ranged(&ranges::HEIGHT_SCALE, off::HEIGHT_SCALE)?,
+    })
+}
+
+/// The scale of each action component.
+fn parse_action_scale(f: &Fields<'_>) -> Result<[f32; ACTION_DIM], LoadError> {
+    let mut action_scale = [0f32; ACTION_DIM];
+    for (i, s) in action_scale.iter_mut().enumerate() {
+        *s = f.ranged(&ranges::ACTION_SCALE, off::ACTION_SCALE + 4 * i)?;
+    }
+    Ok(action_scale)
+}
+
+/// The observation terms, their widths summing to `obs_dim`, and the
+/// history they make within the context encoder's capacity.
+fn parse_obs_terms(
+    f: &Fields<'_>,
+    obs_dim: usize,
+    history_len: usize,
+) -> Result<heapless::Vec<ObsTerm, MAX_OBS_TERMS>, LoadError> {
+    let n_terms = f.count("n_obs_terms", off::N_OBS_TERMS, MAX_OBS_TERMS)?;
+    let mut obs_terms = heapless::Vec::new();
+    let mut obs_sum = 0usize;
+    for t in 0..n_terms {
+        let at = off::OBS_TERMS + t * off::OBS_TERM_LEN;
+        let code = u16_at(f.0, at);
+        let kind = ObsTermKind::from_code(code).ok_or(LoadError::InvalidField {
+            field: "obs_term.kind",
+            value: code as u64,
+        })?;
+        let size = u16_at(f.0, at + 2) as usize;
+        if size != kind.size() {
+            return Err(LoadError::Inconsistent {
+                what: "obs_term.size",
+                found: size as u64,
+                expected: kind.size() as u64,
+            });
+        }
+        let term = ObsTerm {
+            kind,
+            size,
+            scale: f.ranged(&ranges::OBS_SCALE, at + 4)?,
+            clip: f.ranged(&ranges::OBS_CLIP, at + 8)?,
+        };
+        obs_sum += size;
+        // Capacity is MAX_OBS_TERMS and t < n_terms <= MAX_OBS_TERMS.
+        let _ = obs_terms.push(term);
+    }
+    if obs_sum != obs_dim {
+        return Err(LoadError::Inconsistent {
+            what: "obs_dim (sum of obs_term sizes)",
+            found: obs_dim as u64,
+            expected: obs_sum as u64,
+        });
+    }
+    within(
+        "obs_dim * history_len",
+        obs_dim * history_len,
+        MAX_HISTORY_INPUT,
+    )?;
+    Ok(obs_terms)
+}
+
+/// The four network descriptors: layer counts, widths and activations.
+fn parse_networks(f: &Fields<'_>) -> Result<[NetworkDecl; 4], LoadError> {
+    let mut networks: [NetworkDecl; 4] = core::array::from_fn(|_| NetworkDecl {
+        layers: heapless::Vec::new(),
+    });
+    for id in NetworkId::ALL {
+        let at = off::NETWORKS + id as usize * off::NET_DESC_LEN;
+        let n_layers = count("n_layers", f.code(at) as usize, MAX_LAYERS)?;
+        for l in 0..n_layers {
+            let la = at + 4 + l * off::LAYER_LEN;
+            let out_dim = f.count("layer out_dim", la, MAX_WIDTH)?;
+            let code = f.code(la + 2);
+            let activation = Activation::from_code(code).ok_or(LoadError::InvalidField {
+                field: "layer activation",
+                value: code as u64,
+            })?;
+            // Capacity is MAX_LAYERS and l < n_layers <= MAX_LAYERS.
+            let _ = networks[id as usize].layers.push(LayerDecl {
+                out_dim,
+                activation,
+            });
+        }
+    }
+    Ok(networks)
 }

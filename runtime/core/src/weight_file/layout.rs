@@ -133,6 +133,120 @@ pub mod entry {
     pub const SCALE_OFFSET: usize = 80;
 }
 
+/// Whether `fields`, `(offset, length)` pairs in offset order, lie one after
+/// the other without overlapping (padding between them allowed) and end by
+/// `len`. The compile-time checks below use it on each record of the format.
+const fn in_order_within(fields: &[(usize, usize)], len: usize) -> bool {
+    let mut i = 0;
+    while i < fields.len() {
+        let end = fields[i].0 + fields[i].1;
+        let next = if i + 1 < fields.len() {
+            fields[i + 1].0
+        } else {
+            len
+        };
+        if end > next {
+            return false;
+        }
+        i += 1;
+    }
+    true
+}
+
+// The header: every field in order, the CRC-32 its last four bytes.
+const _: () = assert!(in_order_within(
+    &[
+        (header::MAGIC, MAGIC.len()),
+        (header::VERSION_MAJOR, 2),
+        (header::VERSION_MINOR, 2),
+        (header::HEADER_LEN, 4),
+        (header::FILE_LEN, 8),
+        (header::CONFIG_OFFSET, 4),
+        (header::CONFIG_LEN, 4),
+        (header::TABLE_OFFSET, 4),
+        (header::TENSOR_COUNT, 4),
+        (header::DATA_OFFSET, 8),
+        (header::FLAGS, 4),
+        (header::CRC32, 4),
+    ],
+    HEADER_LEN
+));
+const _: () = assert!(header::CRC32 + 4 == HEADER_LEN);
+
+// The configuration block: every field in order; the observation terms
+// and the network descriptors are arrays at the capacities that end where
+// the next field starts and where the block ends.
+const _: () = assert!(in_order_within(
+    &[
+        (config::MODEL_ID, MODEL_ID_LEN),
+        (config::LATENT_DIM, 2),
+        (config::CONTEXT_DIM, 2),
+        (config::OBS_DIM, 2),
+        (config::HISTORY_LEN, 2),
+        (config::CFM_STEPS, 2),
+        (config::TAU_ENCODING, 1),
+        (config::ACTOR_INPUT, 1),
+        (config::TAU_DIM, 2),
+        (config::ACTION_DIM, 2),
+        (config::TAU_MAX_PERIOD, 4),
+        (config::MAP_ROWS, 2),
+        (config::MAP_COLS, 2),
+        (config::MAP_RESOLUTION, 4),
+        (config::MAP_CENTER_X, 4),
+        (config::MAP_CENTER_Y, 4),
+        (config::UNKNOWN_POLICY, 1),
+        (config::UNKNOWN_FILL, 4),
+        (config::HEIGHT_CLIP_LO, 4),
+        (config::HEIGHT_CLIP_HI, 4),
+        (config::HEIGHT_SCALE, 4),
+        (config::ACTION_SCALE, 4 * crate::capacity::ACTION_DIM),
+        (config::N_OBS_TERMS, 2),
+        (
+            config::OBS_TERMS,
+            crate::capacity::MAX_OBS_TERMS * config::OBS_TERM_LEN
+        ),
+        (config::NETWORKS, 4 * config::NET_DESC_LEN),
+    ],
+    CONFIG_LEN
+));
+const _: () = assert!(
+    config::OBS_TERMS + crate::capacity::MAX_OBS_TERMS * config::OBS_TERM_LEN == config::NETWORKS
+);
+const _: () = assert!(config::NETWORKS + NetworkId::ALL.len() * config::NET_DESC_LEN == CONFIG_LEN);
+// An observation term: `u16` kind, `u16` size, `f32` scale, `f32` clip.
+const _: () = assert!(in_order_within(
+    &[(0, 2), (2, 2), (4, 4), (8, 4)],
+    config::OBS_TERM_LEN
+));
+// A network descriptor: `u8` layer count, 3 bytes padding, then
+// [`crate::capacity::MAX_LAYERS`] layers of `u16` width, `u8` activation.
+const _: () = assert!(4 + crate::capacity::MAX_LAYERS * config::LAYER_LEN == config::NET_DESC_LEN);
+const _: () = assert!(in_order_within(&[(0, 2), (2, 1)], config::LAYER_LEN));
+
+// A tensor-table entry: every field in order, the name at its full width.
+const _: () = assert!(in_order_within(
+    &[
+        (entry::NAME, crate::tensor_name::NAME_LEN),
+        (entry::DTYPE, 1),
+        (entry::RANK, 1),
+        (entry::DIM0, 4),
+        (entry::DIM1, 4),
+        (entry::DATA_OFFSET, 8),
+        (entry::DATA_LEN, 8),
+        (entry::SCALE_OFFSET, 8),
+    ],
+    TENSOR_ENTRY_LEN
+));
+
+// The tensor table starts 8-byte aligned right after the configuration
+// block, and its entries stay 8-byte aligned (the parser reads it in place).
+const _: () =
+    assert!((HEADER_LEN + CONFIG_LEN).is_multiple_of(8) && TENSOR_ENTRY_LEN.is_multiple_of(8));
+// Tensor data alignment is a multiple of the buffer's 8-byte alignment.
+const _: () = assert!(DATA_ALIGN.is_multiple_of(8));
+// Room for a weight and a bias per layer of every network.
+const _: () = assert!(MAX_TENSORS == NetworkId::ALL.len() * crate::capacity::MAX_LAYERS * 2);
+
 /// Storage type of a tensor.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u8)]

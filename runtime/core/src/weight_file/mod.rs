@@ -15,7 +15,9 @@ use layout::{entry, header as hdr, Dtype};
 
 pub use config::{LayerDecl, MapConfig, ModelConfig, NetworkDecl, ObsTerm};
 
-use crate::error::{LoadError, Shape, TensorName, NAME_LEN};
+use crate::error::LoadError;
+use crate::shape::Shape;
+use crate::tensor_name::{TensorName, NAME_LEN};
 
 /// One tensor of the table, its bytes borrowed from the file.
 #[derive(Clone, Copy, Debug)]
