@@ -10,6 +10,8 @@
 use crate::sim::draw;
 use crate::sim_robot::SimRobot;
 use clap::Args;
+use dreamflow_common::rng::SplitMix64;
+use dreamflow_common::AlignedBuf;
 use dreamflow_control::config::Config;
 use dreamflow_control::controller::Controller;
 use dreamflow_control::messages::StepInputs;
@@ -17,8 +19,6 @@ use dreamflow_core::{Policy, WeightFile};
 use dreamflow_sim::episode::{metrics, EpisodeConfig, EpisodeRecord};
 use dreamflow_sim::scenario::Scenario;
 use dreamflow_sim::{planner, Pose, Robot};
-use dreamflow_common::rng::SplitMix64;
-use dreamflow_common::AlignedBuf;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};

@@ -34,9 +34,9 @@
 //!   95% confidence intervals), side by side.
 
 use clap::{Parser, Subcommand, ValueEnum};
-use dreamflow_core::{Dtype, KernelPath, NetworkId, Policy, WeightFile};
 use dreamflow_common::fixture::{paper_spec, small_spec, FloatModel, InputGen};
 use dreamflow_common::AlignedBuf;
+use dreamflow_core::{Dtype, KernelPath, NetworkId, Policy, WeightFile};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;

@@ -144,12 +144,12 @@ impl RobotIo for SimRobot {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use dreamflow_common::fixture::{paper_spec, FloatModel};
+    use dreamflow_common::AlignedBuf;
     use dreamflow_control::config::Config;
     use dreamflow_control::controller::Controller;
     use dreamflow_core::{Dtype, Policy, WeightFile};
     use dreamflow_sim::{Robot, TrackingModel};
-    use dreamflow_common::fixture::{paper_spec, FloatModel};
-    use dreamflow_common::AlignedBuf;
 
     /// Runs the deterministic controller against the simulated robot for
     /// `steps` at the configured loop rate; returns the command bits and

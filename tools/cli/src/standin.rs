@@ -7,6 +7,8 @@
 
 use crate::kinematic::KinematicRobot;
 use crate::sim_robot::SimRobot;
+use dreamflow_common::fixture::{paper_spec, FloatModel};
+use dreamflow_common::AlignedBuf;
 use dreamflow_control::config::Config;
 use dreamflow_control::controller::{Controller, StepOutput};
 use dreamflow_control::guard::{self, RampDown};
@@ -18,8 +20,6 @@ use dreamflow_control::rt::apply_realtime;
 use dreamflow_core::{Dtype, Policy, WeightFile};
 use dreamflow_sim::episode::EpisodeConfig;
 use dreamflow_sim::scenario::Scenario;
-use dreamflow_common::fixture::{paper_spec, FloatModel};
-use dreamflow_common::AlignedBuf;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 

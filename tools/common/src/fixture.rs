@@ -4,8 +4,10 @@
 //! starts with `fixture-` and the header's trained flag is clear.
 
 use crate::rng::SplitMix64;
-use crate::writer::{write_dfw, MapSpec, ModelSpec, ObsTermSpec, TauSpec, Tensor, TensorData};
-use dreamflow_core::{Activation, ActorInput, Dtype, NetworkId, ObsTermKind};
+use crate::writer::{write_dfw, ModelSpec, ObsTermSpec, TauSpec, Tensor, TensorData};
+use dreamflow_core::{
+    Activation, ActorInput, Dtype, MapConfig, NetworkId, ObsTermKind, UnknownPolicy,
+};
 use half::f16;
 
 /// The paper's sizes: map 30x20, latent 128, context 32, history 10 x 14,
@@ -21,12 +23,12 @@ pub fn paper_spec(seed: u64) -> ModelSpec {
         cfm_steps: 10,
         tau: TauSpec::Scalar,
         actor_input: ActorInput::ContextPredicted,
-        map: MapSpec {
+        map: MapConfig {
             rows: 30,
             cols: 20,
             resolution: 0.1,
             center: [0.0, 0.0],
-            unknown_fill: 0.0,
+            unknown: UnknownPolicy::Fill(0.0),
             clip: [-1.0, 1.0],
             scale: 1.0,
         },
@@ -83,12 +85,12 @@ pub fn small_spec(seed: u64) -> ModelSpec {
             max_period: 100.0,
         },
         actor_input: ActorInput::ContextLocalPredicted,
-        map: MapSpec {
+        map: MapConfig {
             rows: 6,
             cols: 4,
             resolution: 0.1,
             center: [0.5, 0.0],
-            unknown_fill: -0.2,
+            unknown: UnknownPolicy::Fill(-0.2),
             clip: [-0.5, 0.5],
             scale: 2.0,
         },

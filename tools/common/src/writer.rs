@@ -5,7 +5,7 @@
 
 use dreamflow_core::weight_file::crc32::Crc32;
 use dreamflow_core::weight_file::layout::{self, config as off, entry, header as hdr};
-use dreamflow_core::{Activation, ActorInput, NetworkId, ObsTermKind};
+use dreamflow_core::{Activation, ActorInput, MapConfig, NetworkId, ObsTermKind, UnknownPolicy};
 use half::f16;
 
 /// One observation term of the layout.
@@ -43,25 +43,6 @@ impl TauSpec {
     }
 }
 
-/// Map geometry and conditioning.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct MapSpec {
-    /// Rows (x).
-    pub rows: usize,
-    /// Columns (y).
-    pub cols: usize,
-    /// Cell size (m).
-    pub resolution: f32,
-    /// Centre in the robot frame (m).
-    pub center: [f32; 2],
-    /// Fill height for unknown cells (m).
-    pub unknown_fill: f32,
-    /// Clip range (m).
-    pub clip: [f32; 2],
-    /// Scale.
-    pub scale: f32,
-}
-
 /// Everything the configuration block holds.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ModelSpec {
@@ -81,8 +62,9 @@ pub struct ModelSpec {
     pub tau: TauSpec,
     /// Actor input.
     pub actor_input: ActorInput,
-    /// Map.
-    pub map: MapSpec,
+    /// The map block: geometry and conditioning (the core's own type, so
+    /// the writer and the parser share one definition).
+    pub map: MapConfig,
     /// Action scale.
     pub action_scale: [f32; 3],
     /// Observation terms.
@@ -101,7 +83,7 @@ impl ModelSpec {
     /// Input width of network `id`.
     pub fn network_input(&self, id: NetworkId) -> usize {
         match id {
-            NetworkId::LocalEncoder => self.map.rows * self.map.cols,
+            NetworkId::LocalEncoder => self.map.cells(),
             NetworkId::ContextEncoder => self.obs_dim() * self.history_len,
             NetworkId::Cfm => self.tau.dim() + self.context_dim + self.latent_dim,
             NetworkId::Actor => match self.actor_input {
@@ -149,8 +131,9 @@ impl ModelSpec {
         put_f32(&mut b, off::MAP_RESOLUTION, self.map.resolution);
         put_f32(&mut b, off::MAP_CENTER_X, self.map.center[0]);
         put_f32(&mut b, off::MAP_CENTER_Y, self.map.center[1]);
+        let UnknownPolicy::Fill(fill) = self.map.unknown;
         b[off::UNKNOWN_POLICY] = 0;
-        put_f32(&mut b, off::UNKNOWN_FILL, self.map.unknown_fill);
+        put_f32(&mut b, off::UNKNOWN_FILL, fill);
         put_f32(&mut b, off::HEIGHT_CLIP_LO, self.map.clip[0]);
         put_f32(&mut b, off::HEIGHT_CLIP_HI, self.map.clip[1]);
         put_f32(&mut b, off::HEIGHT_SCALE, self.map.scale);

@@ -14,8 +14,9 @@ use crate::follower::PathFollower;
 use crate::map_file::MapFileError;
 use crate::robot::TrackingModel;
 use crate::scenario::{self, Scenario};
-use crate::sensing::{MapSpec, Sensor};
+use crate::sensing::Sensor;
 use dreamflow_common::rng::SplitMix64;
+use dreamflow_core::MapGeometry;
 use std::fmt;
 
 /// Values per environment in [`Outputs::state`]:
@@ -166,8 +167,8 @@ pub struct Outputs {
 impl Outputs {
     fn new(n: usize) -> Self {
         Self {
-            local: vec![0.0; n * MapSpec::LOCAL.cells()],
-            extended: vec![0.0; n * MapSpec::EXTENDED.cells()],
+            local: vec![0.0; n * MapGeometry::LOCAL.cells()],
+            extended: vec![0.0; n * MapGeometry::EXTENDED.cells()],
             state: vec![0.0; n * STATE_LEN],
             reward: vec![0.0; n],
             done: vec![0; n],
@@ -327,7 +328,7 @@ impl BatchEnv {
 
     fn observe(&mut self, i: usize) {
         let env = &mut self.envs[i];
-        let (ls, es) = (&MapSpec::LOCAL, &MapSpec::EXTENDED);
+        let (ls, es) = (&MapGeometry::LOCAL, &MapGeometry::EXTENDED);
         let local = &mut self.out.local[i * ls.cells()..(i + 1) * ls.cells()];
         let ext = &mut self.out.extended[i * es.cells()..(i + 1) * es.cells()];
         let robot = &env.episode.robot;

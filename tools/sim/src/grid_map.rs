@@ -14,9 +14,9 @@
 //!   the index grows towards -x and -y).
 
 use crate::robot::Pose;
-use crate::sensing::MapSpec;
 use crate::world::World;
 use dreamflow_common::rng::SplitMix64;
+use dreamflow_core::MapGeometry;
 
 /// One layer of a grid_map.
 #[derive(Clone, Debug, PartialEq)]
@@ -180,7 +180,7 @@ impl ElevationMapper {
 
     /// Moves to `pose` and fuses `local` (the occluded local scan of
     /// `spec` taken at `pose`).
-    pub fn update(&mut self, world: &World, pose: &Pose, spec: &MapSpec, local: &[f32]) {
+    pub fn update(&mut self, world: &World, pose: &Pose, spec: &MapGeometry, local: &[f32]) {
         self.map.move_to([pose.x, pose.y]);
         let (s, c) = pose.yaw.sin_cos();
         let res = spec.resolution;

@@ -26,7 +26,7 @@
 //! - [`Method::Auto`] picks the cheaper of the last two from a count of the
 //!   work each would do.
 
-use crate::sensing::MapSpec;
+use dreamflow_core::MapGeometry;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
@@ -65,7 +65,7 @@ struct Shadow {
 #[derive(Clone, Debug, PartialEq)]
 pub struct OcclusionTable {
     /// The geometry.
-    pub spec: MapSpec,
+    pub spec: MapGeometry,
     /// `1 / d_i` per target.
     inv_d: Vec<f32>,
     /// `ray_starts[i]..ray_starts[i + 1]` index `samples` (cell, `1 / s_k`).
@@ -103,7 +103,7 @@ pub struct Scratch {
 
 impl OcclusionTable {
     /// The samples of `spec`'s rays.
-    pub fn new(spec: MapSpec) -> Self {
+    pub fn new(spec: MapGeometry) -> Self {
         let res = spec.resolution;
         let delta = res * 0.5;
         let cell_of = |x: f32, y: f32| -> Option<usize> {
@@ -215,7 +215,7 @@ impl OcclusionTable {
     }
 
     /// The table of `spec`, built once per process and shared.
-    pub fn shared(spec: &MapSpec) -> Arc<Self> {
+    pub fn shared(spec: &MapGeometry) -> Arc<Self> {
         static TABLES: Mutex<Vec<Arc<OcclusionTable>>> = Mutex::new(Vec::new());
         let mut tables = TABLES.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(t) = tables.iter().find(|t| t.spec == *spec) {
@@ -343,7 +343,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn all_methods(h: &[f32], hs: f32) -> Vec<Vec<bool>> {
-        let table = OcclusionTable::shared(&MapSpec::LOCAL);
+        let table = OcclusionTable::shared(&MapGeometry::LOCAL);
         let mut scratch = Scratch::default();
         [
             Method::Reference,
@@ -362,7 +362,7 @@ mod tests {
 
     #[test]
     fn table_sizes() {
-        let t = OcclusionTable::new(MapSpec::LOCAL);
+        let t = OcclusionTable::new(MapGeometry::LOCAL);
         assert!(
             t.nodes() < t.samples() / 2,
             "{} nodes, {} samples",
@@ -373,7 +373,7 @@ mod tests {
 
     #[test]
     fn flat_ground_hides_nothing_and_a_wall_hides_what_is_behind() {
-        let spec = MapSpec::LOCAL;
+        let spec = MapGeometry::LOCAL;
         let mut h = vec![0f32; spec.cells()];
         assert!(all_methods(&h, 0.45).iter().all(|m| m.iter().all(|&x| !x)));
         // A 1 m wall across row 20 (1.05 m ahead).
@@ -396,7 +396,7 @@ mod tests {
             bumps in 0usize..40,
             hs in 0.2f32..0.8,
         ) {
-            let spec = MapSpec::LOCAL;
+            let spec = MapGeometry::LOCAL;
             let mut rng = SplitMix64::new(seed);
             let mut h: Vec<f32> = (0..spec.cells()).map(|_| rng.uniform(-rough, rough)).collect();
             for _ in 0..bumps {
