@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
 # All the tests, as README.md gives them and .ci/run calls them:
 #   1. setup (installs what is missing)
-#   2. formatting and lints (rustfmt; clippy with warnings denied, host and aarch64)
+#   2. formatting and lints (rustfmt; clippy with warnings denied, host and aarch64);
+#      the dependency check of docs/architecture.md (tools/ci/check-deps.sh:
+#      no shipped crate reaches the test kit, no crate gains a dependency
+#      the page forbids)
 #   3. the workspace tests on x86-64 (kernels vs reference, pipeline vs oracle,
 #      weight-file faults, zero allocation, callgrind instruction counts, the
 #      link protocol, and dreamflow run --config against the robot and map
@@ -38,6 +41,9 @@ cargo clippy --workspace --all-targets --locked -- -D warnings
 
 step "clippy (aarch64 core, warnings denied)"
 cargo clippy -p dreamflow-core --target aarch64-unknown-linux-gnu --all-targets --locked -- -D warnings
+
+step "dependencies (docs/architecture.md: shipped crates free of the test kit)"
+bash tools/ci/check-deps.sh --locked
 
 # Kernel paths this CPU must run, from its flags: the suites fail, rather
 # than skip, when detection misses one of them.
