@@ -6,7 +6,7 @@
 use crate::rng::SplitMix64;
 use crate::writer::{write_dfw, ModelSpec, ObsTermSpec, TauSpec, Tensor, TensorData};
 use dreamflow_core::{
-    Activation, ActorInput, Dtype, MapConfig, NetworkId, ObsTermKind, UnknownPolicy,
+    Activation, ActorInput, Dtype, MapConfig, MapGeometry, NetworkId, ObsTermKind, UnknownPolicy,
 };
 use half::f16;
 
@@ -23,15 +23,12 @@ pub fn paper_spec(seed: u64) -> ModelSpec {
         cfm_steps: 10,
         tau: TauSpec::Scalar,
         actor_input: ActorInput::ContextPredicted,
-        map: MapConfig {
-            rows: 30,
-            cols: 20,
-            resolution: 0.1,
-            center: [0.0, 0.0],
-            unknown: UnknownPolicy::Fill(0.0),
-            clip: [-1.0, 1.0],
-            scale: 1.0,
-        },
+        map: MapConfig::new(
+            MapGeometry::LOCAL,
+            UnknownPolicy::Fill(0.0),
+            [-1.0, 1.0],
+            1.0,
+        ),
         action_scale: [1.0, 1.0, 1.0],
         obs_terms: vec![
             ObsTermSpec {
@@ -85,15 +82,17 @@ pub fn small_spec(seed: u64) -> ModelSpec {
             max_period: 100.0,
         },
         actor_input: ActorInput::ContextLocalPredicted,
-        map: MapConfig {
-            rows: 6,
-            cols: 4,
-            resolution: 0.1,
-            center: [0.5, 0.0],
-            unknown: UnknownPolicy::Fill(-0.2),
-            clip: [-0.5, 0.5],
-            scale: 2.0,
-        },
+        map: MapConfig::new(
+            MapGeometry {
+                rows: 6,
+                cols: 4,
+                resolution: 0.1,
+                center: [0.5, 0.0],
+            },
+            UnknownPolicy::Fill(-0.2),
+            [-0.5, 0.5],
+            2.0,
+        ),
         action_scale: [1.0, 0.5, 1.5],
         obs_terms: vec![
             ObsTermSpec {

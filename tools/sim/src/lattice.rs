@@ -5,6 +5,7 @@
 
 use crate::robot::Pose;
 use crate::world::{World, OUTSIDE_HEIGHT};
+use dreamflow_core::MapGeometry;
 
 /// Fractional bits of the fixed-point world-grid coordinates of a
 /// [`Lattice`] walk.
@@ -82,6 +83,17 @@ impl FixedLattice {
 }
 
 impl Lattice {
+    /// The cell centres of map `spec`, in its row-major order.
+    pub fn of_map(spec: &MapGeometry) -> Self {
+        Self {
+            origin: spec.cell_center(0, 0),
+            row_step: [spec.resolution, 0.0],
+            col_step: [0.0, spec.resolution],
+            rows: spec.rows,
+            cols: spec.cols,
+        }
+    }
+
     fn fixed(&self, world: &World, pose: &Pose) -> FixedLattice {
         let (s, c) = pose.yaw.sin_cos();
         let (s, c) = (s as f64, c as f64);
@@ -165,7 +177,6 @@ impl Lattice {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dreamflow_core::MapGeometry;
     use proptest::prelude::*;
 
     proptest! {
@@ -184,14 +195,7 @@ mod tests {
             }
             let pose = Pose { x, y, yaw };
             let spec = MapGeometry::EXTENDED;
-            let [x0, y0] = spec.cell_center(0, 0);
-            let lattice = Lattice {
-                origin: [x0, y0],
-                row_step: [spec.resolution, 0.0],
-                col_step: [0.0, spec.resolution],
-                rows: spec.rows,
-                cols: spec.cols,
-            };
+            let lattice = Lattice::of_map(&spec);
             let mut filled = vec![0f32; spec.cells()];
             lattice.fill(&w, &pose, &mut filled);
             let mut walked = Vec::new();

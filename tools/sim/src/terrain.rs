@@ -49,15 +49,7 @@ pub fn sample_terrain_reference(world: &World, pose: &Pose, spec: &MapGeometry, 
 /// 1e-3 cell over a 60-cell row), which turns each lookup into two adds,
 /// two shifts and one bounds check.
 pub fn sample_terrain(world: &World, pose: &Pose, spec: &MapGeometry, out: &mut [f32]) {
-    let [x0, y0] = spec.cell_center(0, 0);
-    let lattice = Lattice {
-        origin: [x0, y0],
-        row_step: [spec.resolution, 0.0],
-        col_step: [0.0, spec.resolution],
-        rows: spec.rows,
-        cols: spec.cols,
-    };
-    lattice.fill(world, pose, out);
+    Lattice::of_map(spec).fill(world, pose, out);
 }
 
 #[cfg(test)]

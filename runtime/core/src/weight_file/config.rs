@@ -185,6 +185,25 @@ impl MapConfig {
         self.rows * self.cols
     }
 
+    /// A map block of `geometry` with its conditioning.
+    pub fn new(geometry: MapGeometry, unknown: UnknownPolicy, clip: [f32; 2], scale: f32) -> Self {
+        let MapGeometry {
+            rows,
+            cols,
+            resolution,
+            center,
+        } = geometry;
+        Self {
+            rows,
+            cols,
+            resolution,
+            center,
+            unknown,
+            clip,
+            scale,
+        }
+    }
+
     /// The map's geometry (size, cell size, placement), without the
     /// conditioning.
     pub fn geometry(&self) -> MapGeometry {
