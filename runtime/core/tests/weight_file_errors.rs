@@ -338,6 +338,76 @@ fn configuration_errors_name_the_field() {
     );
 }
 
+/// Counts and widths: zero is an invalid field (as for the dimensions),
+/// above capacity is `CapacityExceeded` with the very bound checked, and
+/// the message states that bound.
+#[test]
+fn counts_and_widths_state_the_bound_they_check() {
+    let c = HEADER_LEN;
+    let put_u16 =
+        |b: &mut Vec<u8>, at: usize, v: u16| b[at..at + 2].copy_from_slice(&v.to_le_bytes());
+    let cases: [(Box<dyn Fn(&mut Vec<u8>)>, LoadError); 6] = [
+        (
+            Box::new(move |b| put_u16(b, c + coff::N_OBS_TERMS, 0)),
+            LoadError::InvalidField {
+                field: "n_obs_terms",
+                value: 0,
+            },
+        ),
+        (
+            Box::new(move |b| put_u16(b, c + coff::N_OBS_TERMS, 17)),
+            LoadError::CapacityExceeded {
+                what: "n_obs_terms",
+                value: 17,
+                max: 16,
+            },
+        ),
+        (
+            Box::new(move |b| b[c + coff::NETWORKS] = 0),
+            LoadError::InvalidField {
+                field: "n_layers",
+                value: 0,
+            },
+        ),
+        (
+            Box::new(move |b| put_u16(b, c + coff::NETWORKS + 4, 0)),
+            LoadError::InvalidField {
+                field: "layer out_dim",
+                value: 0,
+            },
+        ),
+        (
+            Box::new(move |b| put_u16(b, c + coff::NETWORKS + 4, 1025)),
+            LoadError::CapacityExceeded {
+                what: "layer out_dim",
+                value: 1025,
+                max: 1024,
+            },
+        ),
+        (
+            Box::new(move |b| {
+                put_u16(b, c + coff::MAP_ROWS, 100);
+                put_u16(b, c + coff::MAP_COLS, 100);
+            }),
+            LoadError::CapacityExceeded {
+                what: "map_rows * map_cols",
+                value: 10000,
+                max: 4096,
+            },
+        ),
+    ];
+    for (edit, want) in cases {
+        let err = edited(|b| edit(b)).unwrap_err();
+        assert_eq!(err, want);
+        if let LoadError::CapacityExceeded { max, .. } = err {
+            assert!(
+                err.to_string().ends_with(&format!("capacity {max}")),
+                "{err}"
+            );
+        }
+    }
+}
+
 #[test]
 fn inconsistent_network_output_is_refused() {
     let m = FloatModel::seeded(small_spec(1), 1);
