@@ -344,18 +344,18 @@ fn configuration_errors_name_the_field() {
 #[test]
 fn counts_and_widths_state_the_bound_they_check() {
     let c = HEADER_LEN;
-    let put_u16 =
-        |b: &mut Vec<u8>, at: usize, v: u16| b[at..at + 2].copy_from_slice(&v.to_le_bytes());
-    let cases: [(Box<dyn Fn(&mut Vec<u8>)>, LoadError); 6] = [
+    // `u16` fields set in the configuration block (`n_layers` is a `u8`
+    // followed by padding, so a `u16` zero sets it too).
+    let cases: [(&[(usize, u16)], LoadError); 6] = [
         (
-            Box::new(move |b| put_u16(b, c + coff::N_OBS_TERMS, 0)),
+            &[(coff::N_OBS_TERMS, 0)],
             LoadError::InvalidField {
                 field: "n_obs_terms",
                 value: 0,
             },
         ),
         (
-            Box::new(move |b| put_u16(b, c + coff::N_OBS_TERMS, 17)),
+            &[(coff::N_OBS_TERMS, 17)],
             LoadError::CapacityExceeded {
                 what: "n_obs_terms",
                 value: 17,
@@ -363,21 +363,21 @@ fn counts_and_widths_state_the_bound_they_check() {
             },
         ),
         (
-            Box::new(move |b| b[c + coff::NETWORKS] = 0),
+            &[(coff::NETWORKS, 0)],
             LoadError::InvalidField {
                 field: "n_layers",
                 value: 0,
             },
         ),
         (
-            Box::new(move |b| put_u16(b, c + coff::NETWORKS + 4, 0)),
+            &[(coff::NETWORKS + 4, 0)],
             LoadError::InvalidField {
                 field: "layer out_dim",
                 value: 0,
             },
         ),
         (
-            Box::new(move |b| put_u16(b, c + coff::NETWORKS + 4, 1025)),
+            &[(coff::NETWORKS + 4, 1025)],
             LoadError::CapacityExceeded {
                 what: "layer out_dim",
                 value: 1025,
@@ -385,10 +385,7 @@ fn counts_and_widths_state_the_bound_they_check() {
             },
         ),
         (
-            Box::new(move |b| {
-                put_u16(b, c + coff::MAP_ROWS, 100);
-                put_u16(b, c + coff::MAP_COLS, 100);
-            }),
+            &[(coff::MAP_ROWS, 100), (coff::MAP_COLS, 100)],
             LoadError::CapacityExceeded {
                 what: "map_rows * map_cols",
                 value: 10000,
@@ -396,8 +393,13 @@ fn counts_and_widths_state_the_bound_they_check() {
             },
         ),
     ];
-    for (edit, want) in cases {
-        let err = edited(|b| edit(b)).unwrap_err();
+    for (fields, want) in cases {
+        let err = edited(|b| {
+            for &(at, v) in fields {
+                b[c + at..c + at + 2].copy_from_slice(&v.to_le_bytes());
+            }
+        })
+        .unwrap_err();
         assert_eq!(err, want);
         if let LoadError::CapacityExceeded { max, .. } = err {
             assert!(
