@@ -338,6 +338,78 @@ fn configuration_errors_name_the_field() {
     );
 }
 
+/// Counts and widths: zero is an invalid field (as for the dimensions),
+/// above capacity is `CapacityExceeded` with the very bound checked, and
+/// the message states that bound.
+#[test]
+fn counts_and_widths_state_the_bound_they_check() {
+    let c = HEADER_LEN;
+    // `u16` fields set in the configuration block (`n_layers` is a `u8`
+    // followed by padding, so a `u16` zero sets it too).
+    let cases: [(&[(usize, u16)], LoadError); 6] = [
+        (
+            &[(coff::N_OBS_TERMS, 0)],
+            LoadError::InvalidField {
+                field: "n_obs_terms",
+                value: 0,
+            },
+        ),
+        (
+            &[(coff::N_OBS_TERMS, 17)],
+            LoadError::CapacityExceeded {
+                what: "n_obs_terms",
+                value: 17,
+                max: 16,
+            },
+        ),
+        (
+            &[(coff::NETWORKS, 0)],
+            LoadError::InvalidField {
+                field: "n_layers",
+                value: 0,
+            },
+        ),
+        (
+            &[(coff::NETWORKS + 4, 0)],
+            LoadError::InvalidField {
+                field: "layer out_dim",
+                value: 0,
+            },
+        ),
+        (
+            &[(coff::NETWORKS + 4, 1025)],
+            LoadError::CapacityExceeded {
+                what: "layer out_dim",
+                value: 1025,
+                max: 1024,
+            },
+        ),
+        (
+            &[(coff::MAP_ROWS, 100), (coff::MAP_COLS, 100)],
+            LoadError::CapacityExceeded {
+                what: "map_rows * map_cols",
+                value: 10000,
+                max: 4096,
+            },
+        ),
+    ];
+    for (fields, want) in cases {
+        let err = edited(|b| {
+            for &(at, v) in fields {
+                b[c + at..c + at + 2].copy_from_slice(&v.to_le_bytes());
+            }
+        })
+        .unwrap_err();
+        assert_eq!(err, want);
+        if let LoadError::CapacityExceeded { max, .. } = err {
+            assert!(
+                err.to_string().ends_with(&format!("capacity {max}")),
+                "{err}"
+            );
+        }
+    }
+}
+
 #[test]
 fn inconsistent_network_output_is_refused() {
     let m = FloatModel::seeded(small_spec(1), 1);

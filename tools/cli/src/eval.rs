@@ -10,6 +10,7 @@
 use crate::sim::draw;
 use crate::sim_robot::SimRobot;
 use clap::Args;
+use dreamflow_common::rng::SplitMix64;
 use dreamflow_control::config::Config;
 use dreamflow_control::controller::Controller;
 use dreamflow_control::messages::StepInputs;
@@ -17,7 +18,6 @@ use dreamflow_core::{Policy, WeightFile};
 use dreamflow_sim::episode::{metrics, EpisodeConfig, EpisodeRecord};
 use dreamflow_sim::scenario::Scenario;
 use dreamflow_sim::{planner, Pose, Robot};
-use dreamflow_testkit::rng::SplitMix64;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
