@@ -140,10 +140,11 @@ fn bad_arguments_are_refused_with_the_flag_named() {
             "unknown scenario",
         ),
         (vec!["--weights", "/nonexistent.dfw"], "/nonexistent.dfw"),
-        // A weight path that is not a regular file is refused through the
-        // same capped reader as every other command (not read unbounded).
+        // A weight path that is neither a folder of weight files nor a
+        // regular file (a device) is refused by the same capped reader as
+        // every other command's, not read unbounded.
         (
-            vec!["--weights", d.to_str().unwrap()],
+            vec!["--weights", "/dev/zero"],
             "weight file is not a regular file",
         ),
     ] {
