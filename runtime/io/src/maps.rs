@@ -98,16 +98,14 @@ impl GridLayer {
     pub fn resample(&self, pose: (f32, f32, f32), geo: &MapConfig, out: &mut [f32]) -> usize {
         let iso = Isometry2::new(Vector2::new(pose.0, pose.1), pose.2);
         let mut known = 0;
-        let (hr, hc) = ((geo.rows as f32 - 1.0) / 2.0, (geo.cols as f32 - 1.0) / 2.0);
-        for r in 0..geo.rows {
-            for c in 0..geo.cols {
-                let body = Point2::new(
-                    geo.center[0] + (r as f32 - hr) * geo.resolution,
-                    geo.center[1] + (c as f32 - hc) * geo.resolution,
-                );
+        let g = geo.geometry();
+        for r in 0..g.rows {
+            for c in 0..g.cols {
+                let [bx, by] = g.cell_center(r, c);
+                let body = Point2::new(bx, by);
                 let h = self.sample(iso * body);
                 known += h.is_finite() as usize;
-                out[r * geo.cols + c] = h;
+                out[r * g.cols + c] = h;
             }
         }
         known

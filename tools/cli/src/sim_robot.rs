@@ -33,12 +33,7 @@ impl SimRobot {
     /// file's geometry; noise seeds from `seed`; time limit, success radius
     /// and robot constants from `config`.
     pub fn new(scenario: Scenario, seed: u64, map: &MapConfig, config: &EpisodeConfig) -> Self {
-        let spec = MapSpec {
-            rows: map.rows,
-            cols: map.cols,
-            resolution: map.resolution,
-            center: map.center,
-        };
+        let spec = map.geometry();
         let episode = Episode::new(scenario, seed, config);
         let poses = vec![episode.robot.pose];
         Self {
