@@ -1,12 +1,17 @@
 //! Dense matrix-vector kernels for f32, f16 and int8 weights, and the
 //! activations. Every fast kernel has a plain twin in [`reference`] and is
-//! property-tested against it (tests at the bottom of this file). The path
+//! property-tested against it (the suite is `kernels/tests.rs`). Shared
+//! plumbing lives in neutral modules the fast kernels import directly:
+//! [`matrix`] (the matrix view) and [`numeric`] (f16 widening, the int8
+//! epilogue). The path
 //! is chosen once, at model load, by [`KernelPath::detect`] (CPUID and
 //! XCR0 on x86-64; NEON is baseline on aarch64); any supported path can be
 //! forced for tests and benchmarks. Kernels never allocate, lock or panic,
 //! and their loop counts depend only on the shapes.
 
 pub mod activation;
+pub mod matrix;
+pub mod numeric;
 pub mod portable;
 pub mod quantize;
 pub mod reference;
@@ -19,59 +24,7 @@ mod x86;
 use crate::error::{check_len, StageError};
 use crate::weight_file::layout::Activation;
 use half::f16;
-
-/// A row-major matrix view: element `(j, i)` is `data[j * stride + i]`.
-/// Column sub-views of a wider matrix keep the parent's stride.
-#[derive(Clone, Copy, Debug)]
-pub struct MatRef<'a, T> {
-    /// Elements, starting at `(0, 0)` of the view.
-    pub data: &'a [T],
-    /// Number of rows (outputs).
-    pub rows: usize,
-    /// Number of columns (inputs).
-    pub cols: usize,
-    /// Distance between rows, in elements (`>= cols`).
-    pub stride: usize,
-}
-
-impl<'a, T> MatRef<'a, T> {
-    /// A view, if every row fits in `data`.
-    pub fn new(data: &'a [T], rows: usize, cols: usize, stride: usize) -> Option<Self> {
-        let fits = rows > 0
-            && cols > 0
-            && cols <= stride
-            && (rows - 1)
-                .checked_mul(stride)
-                .and_then(|v| v.checked_add(cols))
-                .is_some_and(|end| end <= data.len());
-        fits.then_some(Self {
-            data,
-            rows,
-            cols,
-            stride,
-        })
-    }
-
-    /// Whether every row fits in `data` (what [`Self::new`] checks; the
-    /// fields are public, so [`dense`] checks again before any SIMD load).
-    pub fn fits(&self) -> bool {
-        Self::new(self.data, self.rows, self.cols, self.stride).is_some()
-    }
-
-    /// Columns `start..start + n` of this view.
-    pub fn columns(&self, start: usize, n: usize) -> Option<Self> {
-        if start.checked_add(n)? > self.cols {
-            return None;
-        }
-        Self::new(self.data.get(start..)?, self.rows, n, self.stride)
-    }
-
-    /// Row `j` (`cols` elements). Panics if `j >= rows`; kernels only call
-    /// it with `j < rows`.
-    pub fn row(&self, j: usize) -> &'a [T] {
-        &self.data[j * self.stride..j * self.stride + self.cols]
-    }
-}
+pub use matrix::MatRef;
 
 /// Weights of one dense layer, in their stored type.
 #[derive(Clone, Copy, Debug)]

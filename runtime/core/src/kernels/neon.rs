@@ -6,8 +6,8 @@
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
-use super::reference::requantize;
-use super::MatRef;
+use super::matrix::MatRef;
+use super::numeric::requantize;
 use core::arch::aarch64::*;
 
 #[inline(always)]

@@ -3,26 +3,12 @@
 //! NEON on aarch64, scalar on Cortex-M). Always available; the fallback of
 //! every SIMD path.
 
-use super::reference::requantize;
-use super::MatRef;
+use super::matrix::MatRef;
+use super::numeric::requantize;
+pub use super::numeric::widen_f16;
 use half::f16;
 
 const LANES: usize = 16;
-
-/// f16 -> f32 by bit arithmetic, branch-free and vectorizable: the
-/// exponent and mantissa move into f32 position and a multiply by 2^112
-/// re-biases the exponent (which also normalizes subnormals); infinities
-/// and NaNs are selected by mask. Exact for all 65,536 inputs (tested).
-#[inline(always)]
-pub fn widen_f16(h: f16) -> f32 {
-    let bits = h.to_bits() as u32;
-    let sign = (bits & 0x8000) << 16;
-    let em = bits & 0x7FFF;
-    let finite = f32::from_bits(em << 13) * f32::from_bits(0x7780_0000);
-    let special = f32::from_bits((em << 13) | 0x7F80_0000);
-    let m = ((em >= 0x7C00) as u32).wrapping_neg();
-    f32::from_bits(((finite.to_bits() & !m) | (special.to_bits() & m)) | sign)
-}
 
 #[inline(always)]
 fn reduce(acc: [f32; LANES]) -> f32 {
@@ -111,23 +97,5 @@ pub fn dense_i8(
     for j in 0..w.rows {
         let acc = dot_i8(w.row(j), &xq[..w.cols]);
         y[j] = requantize(acc, scales[j], x_scale, bias[j]);
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn widen_f16_is_exact_for_every_value() {
-        for bits in 0..=u16::MAX {
-            let h = f16::from_bits(bits);
-            let (want, got) = (h.to_f32(), widen_f16(h));
-            if want.is_nan() {
-                assert!(got.is_nan(), "{bits:#06x}");
-            } else {
-                assert_eq!(got.to_bits(), want.to_bits(), "{bits:#06x}");
-            }
-        }
     }
 }

@@ -4,7 +4,8 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use super::MatRef;
+use super::matrix::MatRef;
+pub use super::numeric::requantize;
 use half::f16;
 
 /// f32 weights.
@@ -46,11 +47,4 @@ pub fn dense_i8(
         }
         y[j] = requantize(acc, scales[j], x_scale, bias[j]);
     }
-}
-
-/// The int8 epilogue, shared by every int8 kernel so all of them round the
-/// same way: `(acc as f32) * (s_w * s_x) + b`.
-#[inline(always)]
-pub fn requantize(acc: i32, w_scale: f32, x_scale: f32, bias: f32) -> f32 {
-    acc as f32 * (w_scale * x_scale) + bias
 }

@@ -12,18 +12,12 @@
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
-use super::portable::widen_f16;
-use super::reference::requantize;
-use super::MatRef;
+use super::matrix::MatRef;
+use super::numeric::{requantize, widen_f16, widen_f32};
 use super::{activation, quantize};
 use crate::weight_file::layout::Activation;
 use core::arch::x86_64::*;
 use half::f16;
-
-#[inline(always)]
-fn widen_f32(v: f32) -> f32 {
-    v
-}
 
 /// Generates a float dense kernel for one vector width and weight type.
 /// `$ld` loads `$w` weights as f32 lanes, `$ldx` loads `$w` inputs.

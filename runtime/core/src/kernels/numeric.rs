@@ -1,0 +1,52 @@
+//! Scalar numeric building blocks shared by every kernel path: f16 -> f32
+//! widening and the int8 epilogue. Kept apart from the reference and the
+//! fast kernels so neither imports the other's internals.
+
+use half::f16;
+
+/// f16 -> f32 by bit arithmetic, branch-free and vectorizable: the
+/// exponent and mantissa move into f32 position and a multiply by 2^112
+/// re-biases the exponent (which also normalizes subnormals); infinities
+/// and NaNs are selected by mask. Exact for all 65,536 inputs (tested).
+#[inline(always)]
+pub fn widen_f16(h: f16) -> f32 {
+    let bits = h.to_bits() as u32;
+    let sign = (bits & 0x8000) << 16;
+    let em = bits & 0x7FFF;
+    let finite = f32::from_bits(em << 13) * f32::from_bits(0x7780_0000);
+    let special = f32::from_bits((em << 13) | 0x7F80_0000);
+    let m = ((em >= 0x7C00) as u32).wrapping_neg();
+    f32::from_bits(((finite.to_bits() & !m) | (special.to_bits() & m)) | sign)
+}
+
+/// The identity widening of f32 weights (lets one kernel macro serve both
+/// float types).
+#[inline(always)]
+pub fn widen_f32(v: f32) -> f32 {
+    v
+}
+
+/// The int8 epilogue, shared by every int8 kernel so all of them round the
+/// same way: `(acc as f32) * (s_w * s_x) + b`.
+#[inline(always)]
+pub fn requantize(acc: i32, w_scale: f32, x_scale: f32, bias: f32) -> f32 {
+    acc as f32 * (w_scale * x_scale) + bias
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn widen_f16_is_exact_for_every_value() {
+        for bits in 0..=u16::MAX {
+            let h = f16::from_bits(bits);
+            let (want, got) = (h.to_f32(), widen_f16(h));
+            if want.is_nan() {
+                assert!(got.is_nan(), "{bits:#06x}");
+            } else {
+                assert_eq!(got.to_bits(), want.to_bits(), "{bits:#06x}");
+            }
+        }
+    }
+}
