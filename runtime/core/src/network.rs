@@ -6,7 +6,7 @@
 
 use crate::capacity::{MAX_INT8_INPUT, MAX_LAYERS, MAX_WIDTH};
 use crate::error::{check_len, LoadError, Shape, StageError, TensorName};
-use crate::kernels::{self, Kernels, MatRef, Weights};
+use crate::kernels::{self, Arena, Kernels, MatRef, Packed, Weights};
 use crate::weight_file::layout::{Activation, Dtype, NetworkId};
 use crate::weight_file::{TensorRef, WeightFile};
 use half::f16;
@@ -20,6 +20,9 @@ pub struct DenseLayer<'w> {
     pub bias: &'w [f32],
     /// Activation after the layer.
     pub activation: Activation,
+    /// The weights repacked at load for the kernel path
+    /// ([`Network::pack`]), if that path has a packed layout for them.
+    pub packed: Option<Packed<'w>>,
 }
 
 impl DenseLayer<'_> {
@@ -42,6 +45,9 @@ pub struct Scratch {
     pub nonfinite: u32,
     /// Quantized input of an int8 layer.
     pub xq: [i16; MAX_INT8_INPUT],
+    /// The codes of `xq` split for a packed int8 layer
+    /// ([`crate::kernels::packed::split_codes`]): high then low words.
+    pub words: [u32; MAX_INT8_INPUT / 2],
 }
 
 impl Scratch {
@@ -51,6 +57,7 @@ impl Scratch {
             bufs: [[0.0; MAX_WIDTH]; 2],
             nonfinite: 0,
             xq: [0; MAX_INT8_INPUT],
+            words: [0; MAX_INT8_INPUT / 2],
         }
     }
 
@@ -91,9 +98,35 @@ impl<'w> Network<'w> {
                 weights,
                 bias,
                 activation: decl.activation,
+                packed: None,
             });
         }
         Ok(Self { id, layers })
+    }
+
+    /// Arena bytes [`Self::pack`] takes for layers `from..` on `kernels`.
+    pub fn packed_bytes(&self, kernels: Kernels, from: usize) -> usize {
+        let path = kernels.path();
+        self.layers
+            .iter()
+            .skip(from)
+            .map(|l| Packed::bytes(path, &l.weights))
+            .sum()
+    }
+
+    /// Repacks layers `from..` into `arena` for `kernels` (layers the path
+    /// runs unpacked stay as they are). `Err(needed)`: the arena is too
+    /// small.
+    pub fn pack(
+        &mut self,
+        kernels: Kernels,
+        arena: &mut Arena<'w>,
+        from: usize,
+    ) -> Result<(), usize> {
+        for l in self.layers.iter_mut().skip(from) {
+            l.packed = Packed::pack(kernels.path(), &l.weights, arena)?;
+        }
+        Ok(())
     }
 
     /// Input width.
@@ -131,7 +164,16 @@ impl<'w> Network<'w> {
             };
             let input = if i == from { x } else { &src[..l.in_dim()] };
             let y = &mut dst[..l.out_dim()];
-            kernels::dense(path, &l.weights, input, l.bias, y, &mut s.xq)?;
+            kernels::dense_layer(
+                path,
+                &l.weights,
+                l.packed.as_ref(),
+                input,
+                l.bias,
+                y,
+                &mut s.xq,
+                &mut s.words,
+            )?;
             s.nonfinite += kernels::count_nonfinite(y);
             kernels::activate(path, l.activation, y);
             last = (i - from) % 2;

@@ -10,7 +10,7 @@
 
 use crate::capacity::*;
 use crate::error::{check_len, LoadError, StageError, TensorName};
-use crate::kernels::{self, KernelPath, Kernels};
+use crate::kernels::{self, packed, Arena, KernelPath, Kernels, Packed, Weights};
 use crate::network::{Network, Scratch};
 use crate::preprocess::{condition_map, sanitize, ObsScaling};
 use crate::weight_file::layout::{ActorInput, NetworkId, TauEncoding};
@@ -57,6 +57,10 @@ pub struct Policy<'w> {
     path: Kernels,
     nets: [Network<'w>; 4],
     tau_codes: [[f32; MAX_TAU_DIM]; MAX_CFM_STEPS],
+    /// `W_tau tau_k` for every step (`cfm_steps x hidden`), when packed.
+    tau_table: Option<&'w [f32]>,
+    /// The `z` columns of the first CFM layer, packed, when packed.
+    w_z: Option<Packed<'w>>,
     obs_scaling: ObsScaling<MAX_OBS>,
     scratch: Scratch,
     map: [f32; MAX_MAP_CELLS],
@@ -110,6 +114,8 @@ impl<'w> Policy<'w> {
             path: Kernels::or_portable(path),
             nets,
             tau_codes,
+            tau_table: None,
+            w_z: None,
             obs_scaling,
             scratch: Scratch::new(),
             map: [0.0; MAX_MAP_CELLS],
@@ -124,6 +130,102 @@ impl<'w> Policy<'w> {
             v: [0.0; MAX_LATENT],
             actor_in: [0.0; MAX_WIDTH],
         })
+    }
+
+    /// Binds a parsed file like [`Self::with_path`] and packs it for the
+    /// path into `arena` ([`Self::pack`]): the fast constructor. `arena`
+    /// needs [`Self::arena_len`] bytes (of the unpacked policy).
+    pub fn with_arena(
+        file: &WeightFile<'w>,
+        path: KernelPath,
+        arena: &'w mut [u8],
+    ) -> Result<Self, LoadError> {
+        let mut p = Self::with_path(file, path)?;
+        p.pack(arena)?;
+        Ok(p)
+    }
+
+    /// [`Self::arena_len`] of the policy [`Self::with_path`] would bind:
+    /// the size of the buffer to allocate before [`Self::with_arena`] (the
+    /// buffer must outlive the policy, so it is sized first).
+    pub fn arena_len_for(file: &WeightFile<'_>, path: KernelPath) -> Result<usize, LoadError> {
+        Ok(Policy::with_path(file, path)?.arena_len())
+    }
+
+    /// The CFM's first layer split by columns `[tau | c | z]`.
+    fn cfm_split(&self) -> Result<(Weights<'w>, Weights<'w>, Weights<'w>), StageError> {
+        let cfg = &self.config;
+        let (td, cd, ld) = (cfg.tau_dim, cfg.context_dim, cfg.latent_dim);
+        let first = &self.nets[NetworkId::Cfm as usize].layers[0];
+        let split = |start, n| {
+            first.weights.columns(start, n).ok_or(StageError::Length {
+                what: "cfm first layer columns",
+                expected: td + cd + ld,
+                found: first.in_dim(),
+            })
+        };
+        Ok((split(0, td)?, split(td, cd)?, split(td + cd, ld)?))
+    }
+
+    /// Bytes of the arena [`Self::pack`] needs: the layers the kernel path
+    /// runs packed (every layer but the CFM's first, whose `z` columns are
+    /// packed on their own), the tau table, and 64 bytes of alignment slack.
+    pub fn arena_len(&self) -> usize {
+        let path = self.path;
+        let hidden = self.nets[NetworkId::Cfm as usize].layers[0].out_dim();
+        let w_z = self
+            .cfm_split()
+            .map_or(0, |(_, _, w_z)| Packed::bytes(path.path(), &w_z));
+        self.nets
+            .iter()
+            .map(|n| n.packed_bytes(path, usize::from(n.id == NetworkId::Cfm)))
+            .sum::<usize>()
+            + w_z
+            + packed::chunk_bytes::<f32>(self.config.cfm_steps * hidden)
+            + Arena::SLACK
+    }
+
+    /// Packs the weights into `arena` (allocated once by the caller, at
+    /// load, [`Self::arena_len`] bytes; never touched by the tick except to
+    /// read): the layers get the kernel path's packed layout
+    /// ([`kernels::packed`]; the file's bytes are unchanged) and the
+    /// `W_tau tau_k` column of every Euler step becomes a table (computed
+    /// with the same kernel, so `W_tau tau_k + (W_c c + b)` is the sum the
+    /// unpacked path forms, up to the sign of an exact zero). Results are
+    /// those of the unpacked path within the kernels' error bound (int8:
+    /// bit-identical).
+    pub fn pack(&mut self, arena: &'w mut [u8]) -> Result<(), LoadError> {
+        let needed = self.arena_len();
+        let too_small = |found: usize| LoadError::CapacityExceeded {
+            what: "packing arena bytes (needs Policy::arena_len)",
+            value: needed as u64,
+            max: found as u64,
+        };
+        let found = arena.len();
+        if found < needed {
+            return Err(too_small(found));
+        }
+        let mut arena = Arena::new(arena);
+        let path = self.path;
+        for net in self.nets.iter_mut() {
+            let from = usize::from(net.id == NetworkId::Cfm);
+            net.pack(path, &mut arena, from)
+                .map_err(|_| too_small(found))?;
+        }
+        let (w_tau, _, w_z) = self.cfm_split().map_err(|_| too_small(found))?;
+        self.w_z = Packed::pack(path.path(), &w_z, &mut arena).map_err(|_| too_small(found))?;
+        let (steps, td) = (self.config.cfm_steps, self.config.tau_dim);
+        let hidden = w_tau.shape().0;
+        let table = arena
+            .take::<f32>(steps * hidden)
+            .ok_or_else(|| too_small(found))?;
+        let zeros = [0f32; MAX_WIDTH];
+        for (code, row) in self.tau_codes.iter().zip(table.chunks_exact_mut(hidden)) {
+            kernels::dense(path, &w_tau, &code[..td], &zeros, row, &mut self.scratch.xq)
+                .map_err(|_| too_small(found))?;
+        }
+        self.tau_table = Some(table);
+        Ok(())
     }
 
     /// The model configuration.
@@ -182,17 +284,10 @@ impl<'w> Policy<'w> {
         check_len("context", c.len(), cd)?;
         check_len("z_e", z_e.len(), ld)?;
         check_len("z_hat", z_hat.len(), ld)?;
+        let (w_tau, w_c, w_z) = self.cfm_split()?;
         let net = &self.nets[NetworkId::Cfm as usize];
         let first = &net.layers[0];
         let hidden = first.out_dim();
-        let split = |start, n| {
-            first.weights.columns(start, n).ok_or(StageError::Length {
-                what: "cfm first layer columns",
-                expected: td + cd + ld,
-                found: first.in_dim(),
-            })
-        };
-        let (w_tau, w_c, w_z) = (split(0, td)?, split(td, cd)?, split(td + cd, ld)?);
         let xq = &mut self.scratch.xq;
         let pre = &mut self.pre[..hidden];
         let h = &mut self.h[..hidden];
@@ -200,11 +295,30 @@ impl<'w> Policy<'w> {
         z_hat.copy_from_slice(z_e);
         let dt = 1.0 / cfg.cfm_steps as f32;
         let v = &mut self.v[..ld];
-        for code in self.tau_codes.iter().take(cfg.cfm_steps) {
+        for (k, code) in self.tau_codes.iter().take(cfg.cfm_steps).enumerate() {
             // h = W_z z + t, with t = W_tau tau_k + (W_c c + b).
             let t = &mut self.t[..hidden];
-            kernels::dense(self.path, &w_tau, &code[..td], pre, t, &mut self.scratch.xq)?;
-            kernels::dense(self.path, &w_z, z_hat, t, h, &mut self.scratch.xq)?;
+            match self.tau_table {
+                Some(tab) => {
+                    let row = &tab[k * hidden..(k + 1) * hidden];
+                    for ((t, a), b) in t.iter_mut().zip(row).zip(pre.iter()) {
+                        *t = a + b;
+                    }
+                }
+                None => {
+                    kernels::dense(self.path, &w_tau, &code[..td], pre, t, &mut self.scratch.xq)?
+                }
+            }
+            kernels::dense_layer(
+                self.path,
+                &w_z,
+                self.w_z.as_ref(),
+                z_hat,
+                t,
+                h,
+                &mut self.scratch.xq,
+                &mut self.scratch.words,
+            )?;
             self.scratch.nonfinite += kernels::count_nonfinite(h);
             kernels::activate(self.path, first.activation, h);
             net.forward_from(1, self.path, h, v, &mut self.scratch)?;

@@ -19,13 +19,28 @@ fn close(what: &str, got: &[f32], want: &[f64], tol: f64) {
 /// Runs `ticks` ticks and checks every stage output of each against the
 /// oracle fed the same conditioned inputs.
 fn check_against_oracle(model: &FloatModel, dtype: Dtype, path: KernelPath, tol: f64) {
+    check_against_oracle_as(model, dtype, path, tol, false)
+}
+
+/// [`check_against_oracle`], on the policy packed at load when `packed`.
+fn check_against_oracle_as(
+    model: &FloatModel,
+    dtype: Dtype,
+    path: KernelPath,
+    tol: f64,
+    packed: bool,
+) {
     let buf = AlignedBuf::new(&model.to_dfw(dtype));
     let file = WeightFile::parse(buf.bytes()).unwrap();
     assert!(
         !file.is_trained(),
         "fixtures must not be flagged as trained"
     );
+    let mut arena = vec![0u8; Policy::arena_len_for(&file, path).unwrap()];
     let mut p = Policy::with_path(&file, path).unwrap();
+    if packed {
+        p.pack(&mut arena).unwrap();
+    }
     let cfg = p.config().clone();
     let mut gen = InputGen::new(7);
     let first = gen.obs(cfg.obs_dim);
@@ -84,6 +99,71 @@ fn paper_model_matches_oracle() {
             check_against_oracle(&m, dtype, path, tol);
         }
     }
+}
+
+#[test]
+fn packed_policies_match_oracle_all_dtypes_all_paths() {
+    for m in [
+        FloatModel::seeded(small_spec(2), 2),
+        FloatModel::seeded(paper_spec(2), 2),
+    ] {
+        for path in paths() {
+            for (dtype, tol) in DTYPE_TOL {
+                check_against_oracle_as(&m, dtype, path, tol, true);
+            }
+        }
+    }
+}
+
+/// Packing changes the layout, not the arithmetic: an int8 tick is
+/// bit-identical packed and unpacked on every path; float ticks agree to
+/// rounding.
+#[test]
+fn packed_tick_matches_unpacked_tick() {
+    let m = FloatModel::seeded(paper_spec(4), 4);
+    for path in paths() {
+        for dtype in [Dtype::F32, Dtype::F16, Dtype::I8] {
+            let buf = AlignedBuf::new(&m.to_dfw(dtype));
+            let file = WeightFile::parse(buf.bytes()).unwrap();
+            let mut arena = vec![0u8; Policy::arena_len_for(&file, path).unwrap()];
+            let mut plain = Box::new(Policy::with_path(&file, path).unwrap());
+            let mut fast = Box::new(Policy::with_arena(&file, path, &mut arena).unwrap());
+            let cfg = plain.config().clone();
+            let mut gen = InputGen::new(11);
+            let first = gen.obs(cfg.obs_dim);
+            plain.reset_history(&first).unwrap();
+            fast.reset_history(&first).unwrap();
+            for _ in 0..3 {
+                let (map, obs) = (gen.height_map(cfg.map.cells(), 0.2), gen.obs(cfg.obs_dim));
+                let a = plain.tick(&map, &obs).unwrap();
+                let b = fast.tick(&map, &obs).unwrap();
+                assert_eq!(a.status, b.status);
+                for (x, y) in a.action.iter().zip(&b.action) {
+                    if dtype == Dtype::I8 {
+                        assert_eq!(x.to_bits(), y.to_bits(), "{path:?} int8 action");
+                    } else {
+                        assert!(
+                            (x - y).abs() <= 1e-4 * (1.0 + x.abs()),
+                            "{path:?} {dtype:?}: {x} vs {y}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn a_short_arena_is_refused() {
+    let m = FloatModel::seeded(small_spec(1), 1);
+    let buf = AlignedBuf::new(&m.to_dfw(Dtype::F32));
+    let file = WeightFile::parse(buf.bytes()).unwrap();
+    let mut arena = vec![0u8; Policy::arena_len_for(&file, KernelPath::detect()).unwrap() - 1];
+    let mut p = Policy::with_path(&file, KernelPath::detect()).unwrap();
+    assert!(matches!(
+        p.pack(&mut arena),
+        Err(dreamflow_core::LoadError::CapacityExceeded { .. })
+    ));
 }
 
 #[test]

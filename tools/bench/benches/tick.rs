@@ -46,13 +46,25 @@ fn main() {
         policy: Box<Policy<'w>>,
         samples: Vec<Duration>,
     }
+    // Every policy packed at load (`Policy::with_arena`), as the runtime
+    // binds them; the arenas are allocated first (they outlive the policies).
+    let mut arenas: Vec<Vec<u8>> = files
+        .iter()
+        .flat_map(|f| {
+            paths
+                .iter()
+                .map(move |&p| vec![0u8; Policy::arena_len_for(f, p).unwrap()])
+        })
+        .collect();
+    let mut arena_iter = arenas.iter_mut();
     let mut configs: Vec<Config> = Vec::new();
     for (file, &dtype) in files.iter().zip(&dtypes) {
         for &path in &paths {
+            let arena = arena_iter.next().unwrap();
             configs.push(Config {
                 dtype,
                 path,
-                policy: Box::new(Policy::with_path(file, path).unwrap()),
+                policy: Box::new(Policy::with_arena(file, path, arena).unwrap()),
                 samples: Vec::with_capacity(ticks),
             });
         }
@@ -194,7 +206,9 @@ fn stage_breakdown(
         KernelPath::detect().name()
     );
     for (file, dtype) in files.iter().zip(dtypes) {
-        let mut p = Box::new(Policy::new(file).unwrap());
+        let path = KernelPath::detect();
+        let mut arena = vec![0u8; Policy::arena_len_for(file, path).unwrap()];
+        let mut p = Box::new(Policy::with_arena(file, path, &mut arena).unwrap());
         let cfg = p.config().clone();
         let (cells, ld, cd) = (cfg.map.cells(), cfg.latent_dim, cfg.context_dim);
         p.reset_history(&inputs[0].1).unwrap();

@@ -12,6 +12,7 @@
 pub mod activation;
 pub mod matrix;
 pub mod numeric;
+pub mod packed;
 pub mod portable;
 pub mod quantize;
 pub mod reference;
@@ -25,6 +26,7 @@ use crate::error::{check_len, StageError};
 use crate::weight_file::layout::Activation;
 use half::f16;
 pub use matrix::MatRef;
+pub use packed::{Arena, Packed, PackedData};
 
 /// Weights of one dense layer, in their stored type.
 #[derive(Clone, Copy, Debug)]
@@ -215,6 +217,100 @@ pub fn dense(
         }
     }
     Ok(())
+}
+
+/// `y = W x + bias` on a layer packed at load ([`packed`]). int8 layers
+/// quantize `x` into `xq` and split the codes into `words` (two words per
+/// 4 columns). Refuses slices shorter than the shape.
+pub fn dense_packed(
+    kernels: Kernels,
+    p: &Packed<'_>,
+    x: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+    xq: &mut [i16],
+    words: &mut [u32],
+) -> Result<(), StageError> {
+    let (rows, cols) = p.shape();
+    check_len("dense input", x.len().min(cols), cols)?;
+    check_len("dense bias", bias.len().min(rows), rows)?;
+    check_len("dense output", y.len().min(rows), rows)?;
+    let (x, y, bias) = (&x[..cols], &mut y[..rows], &bias[..rows]);
+    let path = kernels.0;
+    match p.data() {
+        PackedData::F32(d) => match (path, p.lanes()) {
+            // SAFETY: `Kernels` proves the path is supported (AVX-512
+            // implies AVX2); `Packed::pack` sized `d` for `lanes`; lengths
+            // checked above.
+            #[cfg(target_arch = "x86_64")]
+            (KernelPath::Avx512 | KernelPath::Avx512Vnni, 16) => unsafe {
+                x86::dense_f32_packed_avx512(d, rows, cols, x, bias, y)
+            },
+            #[cfg(target_arch = "x86_64")]
+            (KernelPath::Avx2 | KernelPath::Avx512 | KernelPath::Avx512Vnni, 8) => unsafe {
+                x86::dense_f32_packed_avx2(d, rows, cols, x, bias, y)
+            },
+            _ => packed::dense_float_packed(p, x, bias, y),
+        },
+        PackedData::F16(d) => match (path, p.lanes()) {
+            // SAFETY: as for f32.
+            #[cfg(target_arch = "x86_64")]
+            (KernelPath::Avx512 | KernelPath::Avx512Vnni, 16) => unsafe {
+                x86::dense_f16_packed_avx512(d, rows, cols, x, bias, y)
+            },
+            #[cfg(target_arch = "x86_64")]
+            (KernelPath::Avx2 | KernelPath::Avx512 | KernelPath::Avx512Vnni, 8) => unsafe {
+                x86::dense_f16_packed_avx2(d, rows, cols, x, bias, y)
+            },
+            _ => packed::dense_float_packed(p, x, bias, y),
+        },
+        PackedData::I8 {
+            q,
+            scales,
+            row_sums,
+        } => {
+            let groups = cols.div_ceil(packed::I8_GROUP);
+            check_len("int8 scratch", xq.len().min(cols), cols)?;
+            check_len("int8 code words", words.len().min(2 * groups), 2 * groups)?;
+            check_len("int8 scales", scales.len().min(rows), rows)?;
+            let xq = &mut xq[..cols];
+            let s = quantize_for(path, x, xq);
+            let (hi, lo) = words[..2 * groups].split_at_mut(groups);
+            match (path, p.lanes()) {
+                // SAFETY: `Kernels` proves VNNI; `Packed::pack` sized `q`
+                // and `row_sums` for 16 lanes; lengths checked above.
+                #[cfg(target_arch = "x86_64")]
+                (KernelPath::Avx512Vnni, 16) => unsafe {
+                    x86::split_codes_avx512(xq, hi, lo);
+                    x86::dense_i8_packed_vnni(q, row_sums, scales, rows, cols, hi, lo, s, bias, y)
+                },
+                _ => {
+                    let _ = (q, row_sums, hi, lo);
+                    packed::dense_i8_packed(p, xq, s, bias, y)
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// One layer: the packed kernel when the layer was packed at load, else
+/// [`dense`] on the file's layout.
+#[allow(clippy::too_many_arguments)]
+pub fn dense_layer(
+    kernels: Kernels,
+    w: &Weights<'_>,
+    p: Option<&Packed<'_>>,
+    x: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+    xq: &mut [i16],
+    words: &mut [u32],
+) -> Result<(), StageError> {
+    match p {
+        Some(p) => dense_packed(kernels, p, x, bias, y, xq, words),
+        None => dense(kernels, w, x, bias, y, xq),
+    }
 }
 
 fn quantize_for(path: KernelPath, x: &[f32], xq: &mut [i16]) -> f32 {

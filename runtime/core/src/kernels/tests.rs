@@ -64,8 +64,53 @@ fn run(path: KernelPath, w: &Weights<'_>, p: &Problem) -> Vec<f32> {
     y
 }
 
-/// Checks the float result of `path` against the reference within the
-/// reordered-summation bound; int8 must match bit for bit.
+/// Layouts the packed kernels are checked in: 8 lanes (AVX2 floats) and 16
+/// lanes (AVX-512 floats, the VNNI int8 groups). Packing is plain copying,
+/// so every layout is built on every CPU; a path without a kernel for it
+/// runs the safe packed loops.
+const PACK_LAYOUTS: [KernelPath; 2] = [KernelPath::Avx2, KernelPath::Avx512Vnni];
+
+/// `w` packed in the layout of `layout` and run on `path`'s kernels, or
+/// `None` when that layout keeps `w` unpacked.
+fn run_packed(
+    path: KernelPath,
+    layout: KernelPath,
+    w: &Weights<'_>,
+    p: &Problem,
+) -> Option<Vec<f32>> {
+    let mut buf = vec![0u8; packed::Packed::bytes(layout, w) + packed::Arena::SLACK];
+    let mut arena = packed::Arena::new(&mut buf);
+    let pk = packed::Packed::pack(layout, w, &mut arena).unwrap()?;
+    let mut y = vec![f32::NAN; p.rows];
+    let mut xq = vec![0i16; p.cols];
+    let mut words = vec![0u32; 2 * p.cols.div_ceil(4)];
+    dense_packed(
+        Kernels::new(path).unwrap(),
+        &pk,
+        &p.x,
+        &p.b,
+        &mut y,
+        &mut xq,
+        &mut words,
+    )
+    .unwrap();
+    Some(y)
+}
+
+/// Every result of `path` for `w`: the file layout, then each packed one.
+fn results(path: KernelPath, w: &Weights<'_>, p: &Problem) -> Vec<(&'static str, Vec<f32>)> {
+    let mut out = vec![("rows", run(path, w, p))];
+    for layout in PACK_LAYOUTS {
+        if let Some(y) = run_packed(path, layout, w, p) {
+            out.push((layout.name(), y));
+        }
+    }
+    out
+}
+
+/// Checks the float result of `path` (file layout and packed layouts)
+/// against the reference within the reordered-summation bound; int8 must
+/// match bit for bit.
 fn check_all_dtypes(path: KernelPath, p: &Problem) {
     // f32
     let w32 = Weights::F32(
@@ -74,27 +119,32 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
             .columns(p.col_off, p.cols)
             .unwrap(),
     );
-    let fast = run(path, &w32, p);
     let slow = run(KernelPath::Reference, &w32, p);
-    for j in 0..p.rows {
-        let abs_dot: f32 = (0..p.cols).map(|i| (w32.get(j, i) * p.x[i]).abs()).sum();
-        let tol = float_tolerance(p.cols, abs_dot, p.b[j]);
-        assert!(
-            (fast[j] - slow[j]).abs() <= tol,
-            "{path:?} f32 row {j}: {} vs {} (tol {tol})",
-            fast[j],
-            slow[j]
-        );
+    for (layout, fast) in results(path, &w32, p) {
+        for j in 0..p.rows {
+            let abs_dot: f32 = (0..p.cols).map(|i| (w32.get(j, i) * p.x[i]).abs()).sum();
+            let tol = float_tolerance(p.cols, abs_dot, p.b[j]);
+            assert!(
+                (fast[j] - slow[j]).abs() <= tol,
+                "{path:?} f32 ({layout}) row {j}: {} vs {} (tol {tol})",
+                fast[j],
+                slow[j]
+            );
+        }
     }
     // f16
     let h: Vec<f16> = p.w.iter().map(|&v| f16::from_f32(v)).collect();
     let w16 = Weights::F16(view(&h, p).columns(p.col_off, p.cols).unwrap());
-    let fast = run(path, &w16, p);
     let slow = run(KernelPath::Reference, &w16, p);
-    for j in 0..p.rows {
-        let abs_dot: f32 = (0..p.cols).map(|i| (w16.get(j, i) * p.x[i]).abs()).sum();
-        let tol = float_tolerance(p.cols, abs_dot, p.b[j]);
-        assert!((fast[j] - slow[j]).abs() <= tol, "{path:?} f16 row {j}");
+    for (layout, fast) in results(path, &w16, p) {
+        for j in 0..p.rows {
+            let abs_dot: f32 = (0..p.cols).map(|i| (w16.get(j, i) * p.x[i]).abs()).sum();
+            let tol = float_tolerance(p.cols, abs_dot, p.b[j]);
+            assert!(
+                (fast[j] - slow[j]).abs() <= tol,
+                "{path:?} f16 ({layout}) row {j}"
+            );
+        }
     }
     // int8
     let (q, s) = quantize_rows(p);
@@ -102,15 +152,19 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
         q: view(&q, p).columns(p.col_off, p.cols).unwrap(),
         scales: &s,
     };
-    let fast = run(path, &w8, p);
     let slow = run(KernelPath::Reference, &w8, p);
-    for j in 0..p.rows {
-        assert_eq!(
-            fast[j].to_bits(),
-            slow[j].to_bits(),
-            "{path:?} int8 row {j}"
-        );
+    let all = results(path, &w8, p);
+    assert!(all.len() == 2, "int8 has one packed layout (VNNI groups)");
+    for (layout, fast) in &all {
+        for j in 0..p.rows {
+            assert_eq!(
+                fast[j].to_bits(),
+                slow[j].to_bits(),
+                "{path:?} int8 ({layout}) row {j}"
+            );
+        }
     }
+    let fast = &all[0].1;
     // int8 against exact dequantized math: the documented activation bound.
     let max_x = p.x.iter().fold(0f32, |a, v| a.max(v.abs()));
     let sx = max_x.max(quantize::MIN_RANGE) / quantize::Q_MAX;
@@ -177,6 +231,11 @@ macro_rules! kernel_suite {
                     (256, 600),
                     (5, 33),
                     (128, 256),
+                    (256, 161),
+                    (256, 140),
+                    (17, 600),
+                    (3, 161),
+                    (33, 7),
                 ] {
                     let stride = cols + 3;
                     let n = rows * stride;
@@ -192,6 +251,45 @@ macro_rules! kernel_suite {
                             .map(|k| ((k * 104729 % 997) as f32 / 300.0) - 1.6)
                             .collect(),
                         b: (0..rows).map(|k| k as f32 * 0.01).collect(),
+                    };
+                    check_all_dtypes($path, &p);
+                }
+            }
+
+            #[test]
+            fn subnormal_inputs_and_weights() {
+                if !supported() {
+                    return;
+                }
+                // Subnormal inputs and weights (and products that underflow):
+                // with the default floating-point mode every path computes
+                // them as IEEE numbers, like the reference.
+                for (rows, cols) in [(256, 161), (17, 600), (3, 140)] {
+                    let stride = cols + 1;
+                    let n = rows * stride;
+                    let tiny = f32::MIN_POSITIVE;
+                    let p = Problem {
+                        rows,
+                        cols,
+                        stride,
+                        col_off: 1,
+                        w: (0..n)
+                            .map(|k| match k % 3 {
+                                0 => tiny * 0.25 * (k % 7) as f32,
+                                1 => 1e-20,
+                                _ => ((k * 7919 % 1000) as f32 / 500.0) - 1.0,
+                            })
+                            .collect(),
+                        x: (0..cols)
+                            .map(|k| {
+                                if k % 2 == 0 {
+                                    -tiny / 3.0
+                                } else {
+                                    1e-19 * k as f32
+                                }
+                            })
+                            .collect(),
+                        b: (0..rows).map(|k| tiny * (k % 5) as f32 / 8.0).collect(),
                     };
                     check_all_dtypes($path, &p);
                 }

@@ -14,7 +14,7 @@
 
 use super::matrix::MatRef;
 use super::numeric::{requantize, widen_f16, widen_f32};
-use super::{activation, quantize};
+use super::{activation, packed, quantize};
 use crate::weight_file::layout::Activation;
 use core::arch::x86_64::*;
 use half::f16;
@@ -476,6 +476,279 @@ dense_int8!(
     reduce4_epi32_512
 );
 
+// ---------- packed layouts (`kernels::packed`): rows across lanes ----------
+
+/// Generates a float kernel over the packed layout: `NB` row blocks at a
+/// time (four, then one), two accumulators per block (even and odd
+/// columns), the input broadcast; every column is one full vector load, so
+/// there is no column tail. `$epi` adds the bias and stores the block's
+/// valid rows (masked).
+macro_rules! dense_float_packed {
+    ($name:ident, $blocks:ident, $feat:literal, $t:ty, $lanes:literal, $vec:ty, $ld:ident,
+     $set1:ident, $zero:ident, $fma:ident, $add:ident, $epi:ident) => {
+        #[inline]
+        #[target_feature(enable = $feat)]
+        unsafe fn $blocks<const NB: usize>(
+            base: *const $t,
+            bs: usize,
+            cols: usize,
+            xp: *const f32,
+        ) -> [$vec; NB] {
+            let mut a = [$zero(); NB];
+            let mut c = [$zero(); NB];
+            let mut i = 0;
+            while i + 2 <= cols {
+                let x0 = $set1(*xp.add(i));
+                let x1 = $set1(*xp.add(i + 1));
+                for k in 0..NB {
+                    let r = base.add(k * bs + i * $lanes);
+                    a[k] = $fma($ld(r), x0, a[k]);
+                    c[k] = $fma($ld(r.add($lanes)), x1, c[k]);
+                }
+                i += 2;
+            }
+            if i < cols {
+                let x0 = $set1(*xp.add(i));
+                for k in 0..NB {
+                    a[k] = $fma($ld(base.add(k * bs + i * $lanes)), x0, a[k]);
+                }
+            }
+            for k in 0..NB {
+                a[k] = $add(a[k], c[k]);
+            }
+            a
+        }
+
+        /// Dense layer on the packed layout (`kernels::packed`).
+        ///
+        /// # Safety
+        /// The CPU supports the enabled features; `data` holds
+        /// `rows.div_ceil(lanes) * lanes * cols` values; `x` holds `cols`,
+        /// `bias` and `y` hold `rows` values.
+        #[target_feature(enable = $feat)]
+        pub unsafe fn $name(
+            data: &[$t],
+            rows: usize,
+            cols: usize,
+            x: &[f32],
+            bias: &[f32],
+            y: &mut [f32],
+        ) {
+            let blocks = rows.div_ceil($lanes);
+            let bs = cols * $lanes;
+            let (wp, xp, bp, yp) = (data.as_ptr(), x.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
+            let mut b = 0;
+            while b + 4 <= blocks {
+                let acc = $blocks::<4>(wp.add(b * bs), bs, cols, xp);
+                for (k, v) in acc.into_iter().enumerate() {
+                    $epi(v, bp, yp, (b + k) * $lanes, rows);
+                }
+                b += 4;
+            }
+            while b < blocks {
+                let [v] = $blocks::<1>(wp.add(b * bs), bs, cols, xp);
+                $epi(v, bp, yp, b * $lanes, rows);
+                b += 1;
+            }
+        }
+    };
+}
+
+/// `y[j0..] = acc + bias[j0..]` for the block's valid rows (at most 8).
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn store_rows_ps256(acc: __m256, b: *const f32, y: *mut f32, j0: usize, rows: usize) {
+    let n = (rows - j0).min(8) as i32;
+    let m = _mm256_cmpgt_epi32(
+        _mm256_set1_epi32(n),
+        _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+    );
+    let v = _mm256_add_ps(acc, _mm256_maskload_ps(b.add(j0), m));
+    _mm256_maskstore_ps(y.add(j0), m, v);
+}
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn set1_ps256(v: f32) -> __m256 {
+    _mm256_set1_ps(v)
+}
+
+/// Mask of the block's valid rows (at most 16, at least 1).
+#[inline(always)]
+fn row_mask16(j0: usize, rows: usize) -> __mmask16 {
+    (u32::MAX >> (32 - (rows - j0).min(16))) as __mmask16
+}
+/// `y[j0..] = acc + bias[j0..]` for the block's valid rows (at most 16).
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+unsafe fn store_rows_ps512(acc: __m512, b: *const f32, y: *mut f32, j0: usize, rows: usize) {
+    let m = row_mask16(j0, rows);
+    let v = _mm512_add_ps(acc, _mm512_maskz_loadu_ps(m, b.add(j0)));
+    _mm512_mask_storeu_ps(y.add(j0), m, v);
+}
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+unsafe fn set1_ps512(v: f32) -> __m512 {
+    _mm512_set1_ps(v)
+}
+
+dense_float_packed!(
+    dense_f32_packed_avx2,
+    blocks_f32_avx2,
+    "avx2,fma,f16c",
+    f32,
+    8,
+    __m256,
+    ld_f32x8,
+    set1_ps256,
+    zero_ps256,
+    fma_ps256,
+    add_ps256,
+    store_rows_ps256
+);
+dense_float_packed!(
+    dense_f16_packed_avx2,
+    blocks_f16_avx2,
+    "avx2,fma,f16c",
+    f16,
+    8,
+    __m256,
+    ld_f16x8,
+    set1_ps256,
+    zero_ps256,
+    fma_ps256,
+    add_ps256,
+    store_rows_ps256
+);
+dense_float_packed!(
+    dense_f32_packed_avx512,
+    blocks_f32_avx512,
+    "avx512f,avx512bw,avx2,fma,f16c",
+    f32,
+    16,
+    __m512,
+    ld_f32x16,
+    set1_ps512,
+    zero_ps512,
+    fma_ps512,
+    add_ps512,
+    store_rows_ps512
+);
+dense_float_packed!(
+    dense_f16_packed_avx512,
+    blocks_f16_avx512,
+    "avx512f,avx512bw,avx2,fma,f16c",
+    f16,
+    16,
+    __m512,
+    ld_f16x16,
+    set1_ps512,
+    zero_ps512,
+    fma_ps512,
+    add_ps512,
+    store_rows_ps512
+);
+
+/// `NB` blocks of 16 rows: `(hi, lo)` sums of `vpdpbusd` over the column
+/// groups (see `kernels::packed::split_codes`).
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni,avx2,fma,f16c")]
+unsafe fn blocks_i8_vnni<const NB: usize>(
+    base: *const i8,
+    bs: usize,
+    groups: usize,
+    hi: *const u32,
+    lo: *const u32,
+) -> ([__m512i; NB], [__m512i; NB]) {
+    let mut h = [_mm512_setzero_si512(); NB];
+    let mut l = [_mm512_setzero_si512(); NB];
+    for g in 0..groups {
+        let xh = _mm512_set1_epi32(*hi.add(g) as i32);
+        let xl = _mm512_set1_epi32(*lo.add(g) as i32);
+        for k in 0..NB {
+            let w = _mm512_loadu_si512(base.add(k * bs + g * 64) as *const __m512i);
+            h[k] = _mm512_dpbusd_epi32(h[k], xh, w);
+            l[k] = _mm512_dpbusd_epi32(l[k], xl, w);
+        }
+    }
+    (h, l)
+}
+
+/// `256 * hi + lo - 16384 * row_sum` (wrapping; exact, see
+/// `kernels::packed::split_codes`), requantized like
+/// [`requantize`] lane by lane (same operations, same order), stored for
+/// the block's valid rows.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni,avx2,fma,f16c")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn store_rows_i8_512(
+    h: __m512i,
+    l: __m512i,
+    sums: *const i32,
+    scales: *const f32,
+    x_scale: f32,
+    b: *const f32,
+    y: *mut f32,
+    j0: usize,
+    rows: usize,
+) {
+    let m = row_mask16(j0, rows);
+    let off = _mm512_slli_epi32(_mm512_loadu_si512(sums.add(j0) as *const __m512i), 14);
+    let acc = _mm512_sub_epi32(_mm512_add_epi32(_mm512_slli_epi32(h, 8), l), off);
+    let s = _mm512_mul_ps(
+        _mm512_maskz_loadu_ps(m, scales.add(j0)),
+        _mm512_set1_ps(x_scale),
+    );
+    let v = _mm512_add_ps(
+        _mm512_mul_ps(_mm512_cvtepi32_ps(acc), s),
+        _mm512_maskz_loadu_ps(m, b.add(j0)),
+    );
+    _mm512_mask_storeu_ps(y.add(j0), m, v);
+}
+
+/// int8 dense layer on the packed `vpdpbusd` layout: the 15-bit codes split
+/// into high and low bytes (`hi`, `lo`: one word per 4 columns), two
+/// `vpdpbusd` per 64 weight bytes, no widening and no horizontal sums.
+/// Bit-identical to the reference.
+///
+/// # Safety
+/// The CPU supports AVX-512 VNNI; `q` holds `rows.div_ceil(16) * 16 *
+/// cols.div_ceil(4) * 4` bytes and `row_sums` `rows.div_ceil(16) * 16`
+/// values; `hi` and `lo` hold `cols.div_ceil(4)` words; `scales`, `bias`
+/// and `y` hold `rows` values.
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni,avx2,fma,f16c")]
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn dense_i8_packed_vnni(
+    q: &[i8],
+    row_sums: &[i32],
+    scales: &[f32],
+    rows: usize,
+    cols: usize,
+    hi: &[u32],
+    lo: &[u32],
+    x_scale: f32,
+    bias: &[f32],
+    y: &mut [f32],
+) {
+    let blocks = rows.div_ceil(16);
+    let groups = cols.div_ceil(4);
+    let bs = groups * 64;
+    let (wp, sp, cp) = (q.as_ptr(), scales.as_ptr(), row_sums.as_ptr());
+    let (hp, lp, bp, yp) = (hi.as_ptr(), lo.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
+    let mut b = 0;
+    while b + 4 <= blocks {
+        let (h, l) = blocks_i8_vnni::<4>(wp.add(b * bs), bs, groups, hp, lp);
+        for k in 0..4 {
+            store_rows_i8_512(h[k], l[k], cp, sp, x_scale, bp, yp, (b + k) * 16, rows);
+        }
+        b += 4;
+    }
+    while b < blocks {
+        let (h, l) = blocks_i8_vnni::<1>(wp.add(b * bs), bs, groups, hp, lp);
+        store_rows_i8_512(h[0], l[0], cp, sp, x_scale, bp, yp, b * 16, rows);
+        b += 1;
+    }
+}
+
 // ---------- element-wise passes, vectorized per path ----------
 
 /// [`quantize::quantize`] compiled for AVX2 (bit-identical results).
@@ -494,6 +767,15 @@ pub unsafe fn quantize_avx2(x: &[f32], out: &mut [i16]) -> f32 {
 #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 pub unsafe fn quantize_avx512(x: &[f32], out: &mut [i16]) -> f32 {
     quantize::quantize(x, out)
+}
+
+/// [`packed::split_codes`] compiled for AVX-512.
+///
+/// # Safety
+/// The CPU supports AVX-512 F and BW.
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+pub unsafe fn split_codes_avx512(xq: &[i16], hi: &mut [u32], lo: &mut [u32]) {
+    packed::split_codes(xq, hi, lo)
 }
 
 /// [`activation::apply`] compiled for AVX2 (bit-identical results).

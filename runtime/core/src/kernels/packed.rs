@@ -1,0 +1,296 @@
+//! Weights repacked at load for batch-1 GEMV: rows across SIMD lanes, the
+//! input broadcast, no horizontal sums and no column tails.
+//!
+//! The weight file keeps its row-major bytes; [`Packed::pack`] copies a
+//! layer into caller-provided memory (an [`Arena`]: a `&mut [u8]` the std
+//! side allocates once at load, sized by the core) in the layout of one
+//! kernel path:
+//!
+//! - **f32 / f16** (`lanes` = 16 on AVX-512, 8 on AVX2): rows in blocks of
+//!   `lanes`; block `b` holds, column after column, the `lanes` weights of
+//!   rows `b * lanes ..`: element `(j, i)` is at `b * cols * lanes + i *
+//!   lanes + (j % lanes)`, `b = j / lanes`. A kernel multiplies one vector
+//!   load by the broadcast `x[i]`; every column is a full vector, so odd
+//!   column counts (600, 161, 140) need no tail. Rows past the last are
+//!   zero (their results are never stored).
+//! - **int8 for `vpdpbusd`** (AVX-512 VNNI, `lanes` = 16): columns in
+//!   groups of 4 (the last zero-padded); block `b`, group `g` is 64 bytes,
+//!   lane `r` holding `W[b*16 + r][4g .. 4g + 4]`. Each row's weight sum is
+//!   stored beside it for the offset trick of [`split_codes`].
+//!
+//! The plain twins of the packed kernels are the reference kernels on the
+//! unpacked view (the property suite compares them); the safe loops here
+//! ([`dense_float_packed`], [`dense_i8_packed`]) run any packed layout on
+//! any path, so a packed layer never needs the path it was packed for.
+
+use super::matrix::MatRef;
+use super::numeric::{requantize, widen_f16};
+use super::{KernelPath, Weights};
+use half::f16;
+
+/// Alignment of every arena chunk (a cache line, one AVX-512 vector).
+pub const ALIGN: usize = 64;
+/// Columns per `vpdpbusd` group.
+pub const I8_GROUP: usize = 4;
+/// Offset that makes the 15-bit activation codes non-negative:
+/// `u = xq + 16384` lies in `1..=32767`.
+pub const CODE_OFFSET: i32 = 16384;
+
+/// Bytes one arena chunk of `n` values of `T` takes (rounded up to
+/// [`ALIGN`], so chunks after the first stay aligned).
+pub const fn chunk_bytes<T>(n: usize) -> usize {
+    (n * core::mem::size_of::<T>()).div_ceil(ALIGN) * ALIGN
+}
+
+/// Bump allocator over caller-provided bytes: hands out disjoint, 64-byte
+/// aligned, zeroed slices that live as long as the buffer. Never grows; a
+/// request that does not fit returns `None`.
+pub struct Arena<'a> {
+    rest: &'a mut [u8],
+}
+
+impl<'a> Arena<'a> {
+    /// An arena over `buf` (any alignment; the first chunk skips to a
+    /// 64-byte boundary, which [`Arena::SLACK`] bytes cover).
+    pub fn new(buf: &'a mut [u8]) -> Self {
+        Self { rest: buf }
+    }
+
+    /// Extra bytes a buffer needs beyond the sum of [`chunk_bytes`]: the
+    /// skip to the first aligned address.
+    pub const SLACK: usize = ALIGN;
+
+    /// Bytes still available.
+    pub fn remaining(&self) -> usize {
+        self.rest.len()
+    }
+
+    /// `n` zeroed values of `T`, 64-byte aligned.
+    pub fn take<T: bytemuck::Pod>(&mut self, n: usize) -> Option<&'a mut [T]> {
+        let buf = core::mem::take(&mut self.rest);
+        let off = buf.as_ptr().align_offset(ALIGN);
+        let bytes = chunk_bytes::<T>(n);
+        if off.checked_add(bytes).is_none_or(|end| end > buf.len()) {
+            self.rest = buf;
+            return None;
+        }
+        let (chunk, rest) = buf[off..].split_at_mut(bytes);
+        self.rest = rest;
+        let chunk = &mut chunk[..n * core::mem::size_of::<T>()];
+        chunk.fill(0);
+        bytemuck::try_cast_slice_mut(chunk).ok()
+    }
+}
+
+/// Register lanes of the packed layout of `w` on `path`, or `None` when
+/// that path runs `w` from the file's row-major layout.
+pub fn lanes_for(path: KernelPath, w: &Weights<'_>) -> Option<usize> {
+    match (path, w) {
+        (KernelPath::Avx512 | KernelPath::Avx512Vnni, Weights::F32(_) | Weights::F16(_)) => {
+            Some(16)
+        }
+        (KernelPath::Avx2, Weights::F32(_) | Weights::F16(_)) => Some(8),
+        (KernelPath::Avx512Vnni, Weights::I8 { .. }) => Some(16),
+        _ => None,
+    }
+}
+
+/// Packed storage of one layer (see the module doc). Built only by
+/// [`Packed::pack`], so the lengths the SIMD kernels rely on hold.
+#[derive(Clone, Copy, Debug)]
+pub struct Packed<'a> {
+    rows: usize,
+    cols: usize,
+    lanes: usize,
+    data: PackedData<'a>,
+}
+
+/// The packed values, by weight type.
+#[derive(Clone, Copy, Debug)]
+pub enum PackedData<'a> {
+    /// f32 blocks.
+    F32(&'a [f32]),
+    /// f16 blocks (widened in the kernel).
+    F16(&'a [f16]),
+    /// int8 blocks in groups of 4 columns, per-row scales and weight sums
+    /// (`blocks * lanes` sums, zero for padding rows).
+    I8 {
+        /// Packed weights.
+        q: &'a [i8],
+        /// Per-row scales (`rows` values, from the file).
+        scales: &'a [f32],
+        /// Per-row weight sums (`blocks * lanes` values).
+        row_sums: &'a [i32],
+    },
+}
+
+impl<'a> Packed<'a> {
+    /// Arena bytes [`Self::pack`] takes for `w` on `path` (0 when the path
+    /// does not pack it).
+    pub fn bytes(path: KernelPath, w: &Weights<'_>) -> usize {
+        let Some(lanes) = lanes_for(path, w) else {
+            return 0;
+        };
+        let (rows, cols) = w.shape();
+        let padded = rows.div_ceil(lanes) * lanes;
+        match w {
+            Weights::F32(_) => chunk_bytes::<f32>(padded * cols),
+            Weights::F16(_) => chunk_bytes::<f16>(padded * cols),
+            Weights::I8 { .. } => {
+                chunk_bytes::<i8>(padded * cols.div_ceil(I8_GROUP) * I8_GROUP)
+                    + chunk_bytes::<i32>(padded)
+            }
+        }
+    }
+
+    /// Packs `w` in the layout of `path` into `arena` (packing is plain
+    /// copying; any path's layout can be built on any CPU, and
+    /// [`super::dense_packed`] runs it on any kernels). `Ok(None)`: the path
+    /// runs `w` unpacked. `Err(needed)`: the arena is too small (`needed`
+    /// bytes).
+    pub fn pack(
+        path: KernelPath,
+        w: &Weights<'a>,
+        arena: &mut Arena<'a>,
+    ) -> Result<Option<Self>, usize> {
+        let Some(lanes) = lanes_for(path, w) else {
+            return Ok(None);
+        };
+        let needed = Self::bytes(path, w);
+        let (rows, cols) = w.shape();
+        let blocks = rows.div_ceil(lanes);
+        let data = match *w {
+            Weights::F32(m) => PackedData::F32(pack_float(m, lanes, blocks, arena).ok_or(needed)?),
+            Weights::F16(m) => PackedData::F16(pack_float(m, lanes, blocks, arena).ok_or(needed)?),
+            Weights::I8 { q, scales } => {
+                let groups = cols.div_ceil(I8_GROUP);
+                let out = arena
+                    .take::<i8>(blocks * lanes * groups * I8_GROUP)
+                    .ok_or(needed)?;
+                let sums = arena.take::<i32>(blocks * lanes).ok_or(needed)?;
+                for j in 0..rows {
+                    let (b, r) = (j / lanes, j % lanes);
+                    let row = q.row(j);
+                    for (i, &v) in row.iter().enumerate() {
+                        let (g, t) = (i / I8_GROUP, i % I8_GROUP);
+                        out[((b * groups + g) * lanes + r) * I8_GROUP + t] = v;
+                    }
+                    sums[j] = row.iter().map(|&v| v as i32).sum();
+                }
+                PackedData::I8 {
+                    q: out,
+                    scales,
+                    row_sums: sums,
+                }
+            }
+        };
+        Ok(Some(Self {
+            rows,
+            cols,
+            lanes,
+            data,
+        }))
+    }
+
+    /// `(rows, cols)` of the layer.
+    pub fn shape(&self) -> (usize, usize) {
+        (self.rows, self.cols)
+    }
+
+    /// Rows per block (SIMD lanes).
+    pub fn lanes(&self) -> usize {
+        self.lanes
+    }
+
+    /// Number of row blocks.
+    pub fn blocks(&self) -> usize {
+        self.rows.div_ceil(self.lanes)
+    }
+
+    /// The packed values.
+    pub fn data(&self) -> PackedData<'a> {
+        self.data
+    }
+}
+
+fn pack_float<'a, T: bytemuck::Pod>(
+    m: MatRef<'_, T>,
+    lanes: usize,
+    blocks: usize,
+    arena: &mut Arena<'a>,
+) -> Option<&'a [T]> {
+    let out = arena.take::<T>(blocks * lanes * m.cols)?;
+    for j in 0..m.rows {
+        let (b, r) = (j / lanes, j % lanes);
+        for (i, &v) in m.row(j).iter().enumerate() {
+            out[(b * m.cols + i) * lanes + r] = v;
+        }
+    }
+    Some(out)
+}
+
+/// Splits 15-bit activation codes for `vpdpbusd`: with `u = xq + 16384`
+/// (in `1..=32767`), `hi = u >> 8` (0..127) and `lo = u & 255`, four
+/// columns to a word (little-endian, column `4g + t` in byte `t`; columns
+/// past `xq.len()` are 0). Then `sum_i w_i xq_i = 256 * sum_i w_i hi_i +
+/// sum_i w_i lo_i - 16384 * sum_i w_i`, exactly in wrapping i32 arithmetic
+/// (the true sum fits in i32, see `kernels::quantize`), so the packed kernel
+/// is bit-identical to the reference. Writes `hi` words into `hi` and `lo`
+/// words into `lo` (`xq.len().div_ceil(4)` each).
+#[inline(always)]
+pub fn split_codes(xq: &[i16], hi: &mut [u32], lo: &mut [u32]) {
+    let groups = xq.len().div_ceil(I8_GROUP);
+    for g in 0..groups {
+        let (mut h, mut l) = (0u32, 0u32);
+        for t in 0..I8_GROUP {
+            let i = g * I8_GROUP + t;
+            let u = match xq.get(i) {
+                Some(&c) => (c as i32 + CODE_OFFSET) as u32,
+                None => 0,
+            };
+            h |= (u >> 8) << (8 * t);
+            l |= (u & 0xFF) << (8 * t);
+        }
+        hi[g] = h;
+        lo[g] = l;
+    }
+}
+
+/// Safe loop over a packed float layout (any lanes): `y = W x + b`. The
+/// fallback when the path has no kernel for the layout, and the readable
+/// statement of the layout.
+pub fn dense_float_packed(p: &Packed<'_>, x: &[f32], bias: &[f32], y: &mut [f32]) {
+    let (lanes, cols) = (p.lanes, p.cols);
+    for j in 0..p.rows {
+        let (b, r) = (j / lanes, j % lanes);
+        let base = b * cols * lanes + r;
+        let mut acc = 0f32;
+        for (i, &xi) in x[..cols].iter().enumerate() {
+            let w = match p.data {
+                PackedData::F32(d) => d[base + i * lanes],
+                PackedData::F16(d) => widen_f16(d[base + i * lanes]),
+                PackedData::I8 { .. } => 0.0,
+            };
+            acc += w * xi;
+        }
+        y[j] = acc + bias[j];
+    }
+}
+
+/// Safe loop over a packed int8 layout on the 15-bit codes `xq` (the exact
+/// i32 sum of the reference, then [`requantize`]).
+pub fn dense_i8_packed(p: &Packed<'_>, xq: &[i16], x_scale: f32, bias: &[f32], y: &mut [f32]) {
+    let PackedData::I8 { q, scales, .. } = p.data else {
+        return;
+    };
+    let (lanes, groups) = (p.lanes, p.cols.div_ceil(I8_GROUP));
+    for j in 0..p.rows {
+        let (b, r) = (j / lanes, j % lanes);
+        let mut acc = 0i32;
+        for (i, &c) in xq[..p.cols].iter().enumerate() {
+            let (g, t) = (i / I8_GROUP, i % I8_GROUP);
+            acc += q[((b * groups + g) * lanes + r) * I8_GROUP + t] as i32 * c as i32;
+        }
+        y[j] = requantize(acc, scales[j], x_scale, bias[j]);
+    }
+}
