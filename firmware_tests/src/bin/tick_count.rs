@@ -29,7 +29,9 @@ fn main() {
     let buf = AlignedBuf::read(&args[1]).expect("read weight file");
     let file = WeightFile::parse(buf.bytes()).expect("parse weight file");
     let path = KernelPath::from_name(&args[2]).expect("kernel path name");
-    let mut p = Policy::with_path(&file, path).expect("bind");
+    // Packed at load, as the runtime binds it (the tick's fast path).
+    let mut arena = vec![0u8; Policy::arena_len_for(&file, path).expect("bind")];
+    let mut p = Policy::with_arena(&file, path, &mut arena).expect("bind");
     let cfg = p.config().clone();
     let (map, obs) = input_class(&args[3], cfg.map.cells(), cfg.obs_dim).expect("input class");
     let n: usize = args[4].parse().expect("tick count");

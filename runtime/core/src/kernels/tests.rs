@@ -367,3 +367,24 @@ fn activations_are_bit_identical_on_every_path() {
         }
     }
 }
+
+#[test]
+fn split_codes_simd_matches_scalar() {
+    if !KernelPath::Avx512.is_supported() {
+        std::eprintln!("SKIP: AVX-512 not supported on this CPU");
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    for n in 1..200usize {
+        let xq: Vec<i16> = (0..n)
+            .map(|i| ((i as i32 * 7919) % 32767 - 16383) as i16)
+            .collect();
+        let g = n.div_ceil(4);
+        let (mut h0, mut l0) = (vec![0u32; g], vec![0u32; g]);
+        let (mut h1, mut l1) = (vec![7u32; g], vec![7u32; g]);
+        packed::split_codes(&xq, &mut h0, &mut l0);
+        // SAFETY: AVX-512 checked above; the word slices hold g values.
+        unsafe { x86::split_codes_avx512(&xq, &mut h1, &mut l1) };
+        assert_eq!((h0, l0), (h1, l1), "n = {n}");
+    }
+}

@@ -769,13 +769,30 @@ pub unsafe fn quantize_avx512(x: &[f32], out: &mut [i16]) -> f32 {
     quantize::quantize(x, out)
 }
 
-/// [`packed::split_codes`] compiled for AVX-512.
+/// [`packed::split_codes`] in AVX-512 BW, 32 codes at a time (masked
+/// loads and stores at the end; identical words).
 ///
 /// # Safety
-/// The CPU supports AVX-512 F and BW.
+/// The CPU supports AVX-512 F and BW; `hi` and `lo` hold
+/// `xq.len().div_ceil(4)` words.
 #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 pub unsafe fn split_codes_avx512(xq: &[i16], hi: &mut [u32], lo: &mut [u32]) {
-    packed::split_codes(xq, hi, lo)
+    let n = xq.len();
+    let groups = n.div_ceil(packed::I8_GROUP);
+    let off = _mm512_set1_epi16(packed::CODE_OFFSET as i16);
+    let low = _mm512_set1_epi16(0xFF);
+    let mut i = 0;
+    while i < n {
+        let m: __mmask32 = u32::MAX >> (32 - (n - i).min(32));
+        let u = _mm512_maskz_add_epi16(m, _mm512_maskz_loadu_epi16(m, xq.as_ptr().add(i)), off);
+        let h = _mm512_castsi256_si512(_mm512_cvtepi16_epi8(_mm512_srli_epi16(u, 8)));
+        let l = _mm512_castsi256_si512(_mm512_cvtepi16_epi8(_mm512_and_si512(u, low)));
+        let g = i / packed::I8_GROUP;
+        let wm: __mmask16 = (u16::MAX >> (16 - (groups - g).min(8))) as __mmask16;
+        _mm512_mask_storeu_epi32(hi.as_mut_ptr().add(g) as *mut i32, wm, h);
+        _mm512_mask_storeu_epi32(lo.as_mut_ptr().add(g) as *mut i32, wm, l);
+        i += 32;
+    }
 }
 
 /// [`activation::apply`] compiled for AVX2 (bit-identical results).
