@@ -43,7 +43,15 @@ pub fn allocations() -> u64 {
 
 /// Input classes of the instruction-count test: the tick must execute the
 /// same instructions for each.
-pub const INPUT_CLASSES: [&str; 5] = ["ordinary", "zero", "extreme", "nan", "inf"];
+pub const INPUT_CLASSES: [&str; 7] = [
+    "ordinary",
+    "zero",
+    "extreme",
+    "nan",
+    "inf",
+    "subnormal",
+    "subnormal_mix",
+];
 
 /// The raw height map and observation of an input class (`None` for an
 /// unknown class name).
@@ -76,6 +84,30 @@ pub fn input_class(name: &str, cells: usize, obs_dim: usize) -> Option<(Vec<f32>
                 .collect(),
             vec![f32::INFINITY; obs_dim],
         ),
+        // Every value subnormal (both signs, several magnitudes).
+        "subnormal" => {
+            let sub = |i: usize| {
+                let v = f32::from_bits(1 + (i as u32).wrapping_mul(2_654_435_761) % 0x007F_FFFF);
+                if i % 2 == 0 {
+                    v
+                } else {
+                    -v
+                }
+            };
+            (
+                (0..cells).map(sub).collect(),
+                (0..obs_dim).map(sub).collect(),
+            )
+        }
+        // Ordinary inputs with every other value replaced by a subnormal.
+        "subnormal_mix" => {
+            let mut g = InputGen::new(3);
+            let (mut map, mut obs) = (g.height_map(cells, 0.2), g.obs(obs_dim));
+            for v in map.iter_mut().chain(obs.iter_mut()).step_by(2) {
+                *v = f32::MIN_POSITIVE / 3.0;
+            }
+            (map, obs)
+        }
         _ => return None,
     })
 }

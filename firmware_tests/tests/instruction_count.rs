@@ -1,7 +1,11 @@
 //! The tick executes the same number of instructions whatever the input
 //! values: counted with callgrind (deterministic), for every dtype on the
-//! portable path and on the best SIMD path valgrind emulates, over ordinary,
-//! zero, extreme, NaN and infinite inputs. Skips with a message when
+//! portable path and on the best SIMD path valgrind emulates (packed at
+//! load, as the runtime binds it), over ordinary, zero, extreme, NaN,
+//! infinite and subnormal inputs. (Valgrind ignores the flush-to-zero
+//! mode the tick sets, so the subnormal classes here also prove the code
+//! path has no value-dependent branch around subnormals; their timing is in
+//! `cargo bench --bench tick`.) Skips with a message when
 //! valgrind is absent (`.ci/run` installs it, so CI always runs it).
 
 use dreamflow_core::Dtype;

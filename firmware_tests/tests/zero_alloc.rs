@@ -1,7 +1,8 @@
-//! Zero heap allocations over 10,000 ticks after load, for every dtype, on
-//! ordinary, unknown-heavy and non-finite inputs.
+//! Zero heap allocations over 10,000 ticks after load, for every dtype,
+//! packed at load or not, on ordinary, unknown-heavy, non-finite and
+//! subnormal inputs.
 
-use dreamflow_core::{Dtype, Policy, WeightFile};
+use dreamflow_core::{Dtype, KernelPath, Policy, WeightFile};
 use dreamflow_firmware_tests::{allocations, input_class, CountingAlloc, INPUT_CLASSES};
 use dreamflow_testkit::fixture::{paper_spec, FloatModel};
 use dreamflow_testkit::AlignedBuf;
@@ -12,10 +13,20 @@ static ALLOC: CountingAlloc = CountingAlloc;
 #[test]
 fn ten_thousand_ticks_allocate_nothing() {
     let model = FloatModel::seeded(paper_spec(1), 1);
-    for dtype in [Dtype::F32, Dtype::F16, Dtype::I8] {
+    for (dtype, packed) in [Dtype::F32, Dtype::F16, Dtype::I8]
+        .into_iter()
+        .flat_map(|d| [(d, false), (d, true)])
+    {
         let buf = AlignedBuf::new(&model.to_dfw(dtype));
         let file = WeightFile::parse(buf.bytes()).unwrap();
-        let mut p = Box::new(Policy::new(&file).unwrap());
+        let path = KernelPath::detect();
+        // The arena is allocated at load, before the count starts.
+        let mut arena = vec![0u8; Policy::arena_len_for(&file, path).unwrap()];
+        let mut p = Box::new(if packed {
+            Policy::with_arena(&file, path, &mut arena).unwrap()
+        } else {
+            Policy::new(&file).unwrap()
+        });
         let cfg = p.config().clone();
         let inputs: Vec<_> = INPUT_CLASSES
             .iter()
@@ -31,9 +42,12 @@ fn ten_thousand_ticks_allocate_nothing() {
         }
         let during = allocations() - before;
         assert!(finite);
-        assert_eq!(during, 0, "{dtype:?}: {during} allocations in 10,000 ticks");
+        assert_eq!(
+            during, 0,
+            "{dtype:?} (packed {packed}): {during} allocations in 10,000 ticks"
+        );
         println!(
-            "{:?} on {:?}: 0 allocations in 10,000 ticks",
+            "{:?} on {:?} (packed {packed}): 0 allocations in 10,000 ticks",
             dtype,
             p.kernel_path()
         );

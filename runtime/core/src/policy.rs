@@ -5,11 +5,15 @@
 //! the raw inputs and keeps the observation history.
 //!
 //! Must never allocate, lock, make a system call or panic on the tick path;
-//! all buffers live in the [`Policy`], sized by [`crate::capacity`]. The
-//! work of a tick depends only on the configuration, never on the values.
+//! all buffers live in the [`Policy`], sized by [`crate::capacity`] (and the
+//! packed weights in the caller's arena, [`Policy::with_arena`]). The work
+//! of a tick depends only on the configuration, never on the values; the
+//! tick and the stages run with subnormals flushed to zero
+//! ([`crate::kernels::fpmode`]) so their time does not either.
 
 use crate::capacity::*;
 use crate::error::{check_len, LoadError, StageError, TensorName};
+use crate::kernels::fpmode::FlushSubnormals;
 use crate::kernels::{self, packed, Arena, KernelPath, Kernels, Packed, Weights};
 use crate::network::{Network, Scratch};
 use crate::preprocess::{condition_map, sanitize, ObsScaling};
@@ -262,11 +266,13 @@ impl<'w> Policy<'w> {
 
     /// Stage 1: conditioned map -> `z_e` (VAE encoder mean).
     pub fn encode(&mut self, map: &[f32], z_e: &mut [f32]) -> Result<(), StageError> {
+        let _fp = FlushSubnormals::enter();
         self.nets[NetworkId::LocalEncoder as usize].forward(self.path, map, z_e, &mut self.scratch)
     }
 
     /// Stage 2: flattened conditioned history (oldest first) -> `c`.
     pub fn context(&mut self, history: &[f32], c: &mut [f32]) -> Result<(), StageError> {
+        let _fp = FlushSubnormals::enter();
         self.nets[NetworkId::ContextEncoder as usize].forward(
             self.path,
             history,
@@ -279,6 +285,7 @@ impl<'w> Policy<'w> {
     /// The first CFM layer is split by columns `[tau | c | z]`: the `c`
     /// part and the bias are computed once per call, not K times.
     pub fn predict(&mut self, c: &[f32], z_e: &[f32], z_hat: &mut [f32]) -> Result<(), StageError> {
+        let _fp = FlushSubnormals::enter();
         let cfg = &self.config;
         let (td, cd, ld) = (cfg.tau_dim, cfg.context_dim, cfg.latent_dim);
         check_len("context", c.len(), cd)?;
@@ -339,6 +346,7 @@ impl<'w> Policy<'w> {
         z_hat: &[f32],
         action: &mut [f32],
     ) -> Result<(), StageError> {
+        let _fp = FlushSubnormals::enter();
         let cfg = &self.config;
         let (cd, ld) = (cfg.context_dim, cfg.latent_dim);
         check_len("context", c.len(), cd)?;
@@ -388,6 +396,9 @@ impl<'w> Policy<'w> {
     /// four stages, scale the action and replace any non-finite component
     /// by 0. Errors only on wrong slice lengths, never on values.
     pub fn tick(&mut self, raw_map: &[f32], raw_obs: &[f32]) -> Result<TickOutput, StageError> {
+        // Subnormals flushed for the whole tick (`kernels::fpmode`): its
+        // time does not depend on them; the caller's mode is restored.
+        let _fp = FlushSubnormals::enter();
         let cells = self.config.map.cells();
         let (d, hl) = (self.config.obs_dim, self.config.history_len);
         let (cd, ld) = (self.config.context_dim, self.config.latent_dim);

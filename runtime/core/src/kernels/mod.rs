@@ -10,6 +10,7 @@
 //! and their loop counts depend only on the shapes.
 
 pub mod activation;
+pub mod fpmode;
 pub mod matrix;
 pub mod numeric;
 pub mod packed;

@@ -166,3 +166,29 @@ pub unsafe fn dense_i8_neon(
         j += 1;
     }
 }
+
+/// FPCR bit FZ (flush single and double precision subnormals to zero, inputs
+/// and results, scalar and Advanced SIMD).
+pub const FPCR_FZ: u64 = 1 << 24;
+
+/// The floating-point control register.
+#[inline]
+pub fn read_fpcr() -> u64 {
+    let v: u64;
+    // SAFETY: reading FPCR has no side effect.
+    unsafe {
+        core::arch::asm!("mrs {}, fpcr", out(reg) v, options(nomem, nostack, preserves_flags));
+    }
+    v
+}
+
+/// Writes the floating-point control register. Only `kernels::fpmode`
+/// calls it, with a value read by [`read_fpcr`] and possibly FZ set,
+/// restoring the caller's value afterwards.
+#[inline]
+pub fn write_fpcr(v: u64) {
+    // SAFETY: a value read from FPCR with at most the FZ bit changed.
+    unsafe {
+        core::arch::asm!("msr fpcr, {}", in(reg) v, options(nomem, nostack, preserves_flags));
+    }
+}

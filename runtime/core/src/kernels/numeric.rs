@@ -4,19 +4,25 @@
 
 use half::f16;
 
-/// f16 -> f32 by bit arithmetic, branch-free and vectorizable: the
-/// exponent and mantissa move into f32 position and a multiply by 2^112
-/// re-biases the exponent (which also normalizes subnormals); infinities
-/// and NaNs are selected by mask. Exact for all 65,536 inputs (tested).
+/// f16 -> f32 by integer arithmetic, branch-free and vectorizable: a
+/// normal value moves its exponent and mantissa into f32 position and
+/// re-biases the exponent by an integer add; a subnormal is its mantissa
+/// (an integer below 1024, exact in f32) times 2^-24; infinities and NaNs
+/// are selected by mask. No operation reads or produces an f32 subnormal,
+/// so it is exact in the flush-to-zero mode of the tick
+/// ([`super::fpmode`]) as well. Exact for all 65,536 inputs (tested).
 #[inline(always)]
 pub fn widen_f16(h: f16) -> f32 {
     let bits = h.to_bits() as u32;
     let sign = (bits & 0x8000) << 16;
     let em = bits & 0x7FFF;
-    let finite = f32::from_bits(em << 13) * f32::from_bits(0x7780_0000);
-    let special = f32::from_bits((em << 13) | 0x7F80_0000);
-    let m = ((em >= 0x7C00) as u32).wrapping_neg();
-    f32::from_bits(((finite.to_bits() & !m) | (special.to_bits() & m)) | sign)
+    let normal = (em << 13).wrapping_add(112 << 23);
+    let sub = (em as f32 * f32::from_bits(0x3380_0000)).to_bits();
+    let special = (em << 13) | 0x7F80_0000;
+    let is_sub = ((em < 0x0400) as u32).wrapping_neg();
+    let is_special = ((em >= 0x7C00) as u32).wrapping_neg();
+    let finite = (sub & is_sub) | (normal & !is_sub);
+    f32::from_bits(((finite & !is_special) | (special & is_special)) | sign)
 }
 
 /// The identity widening of f32 weights (lets one kernel macro serve both
@@ -47,6 +53,15 @@ mod tests {
             } else {
                 assert_eq!(got.to_bits(), want.to_bits(), "{bits:#06x}");
             }
+        }
+    }
+
+    #[test]
+    fn widen_f16_is_exact_with_subnormals_flushed() {
+        let _fp = super::super::fpmode::FlushSubnormals::enter();
+        for bits in 0..0x7C00u16 {
+            let h = core::hint::black_box(f16::from_bits(bits));
+            assert_eq!(widen_f16(h).to_bits(), h.to_f32().to_bits(), "{bits:#06x}");
         }
     }
 }

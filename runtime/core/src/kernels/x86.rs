@@ -813,6 +813,33 @@ pub unsafe fn activate_avx512(act: Activation, v: &mut [f32]) {
     activation::apply(act, v)
 }
 
+/// MXCSR bits of the subnormal modes: FTZ (flush results to zero, bit 15)
+/// and DAZ (read subnormal inputs as zero, bit 6).
+pub const MXCSR_FTZ_DAZ: u32 = (1 << 15) | (1 << 6);
+
+/// The SSE/AVX control register (every x86-64 CPU has it).
+#[inline]
+pub fn read_mxcsr() -> u32 {
+    let mut v: u32 = 0;
+    // SAFETY: `stmxcsr` stores the 4-byte register into `v`; nothing else
+    // is read or written.
+    unsafe {
+        core::arch::asm!("stmxcsr [{}]", in(reg) &mut v, options(nostack, preserves_flags));
+    }
+    v
+}
+
+/// Loads the SSE/AVX control register. Only `kernels::fpmode` calls it,
+/// with a value read by [`read_mxcsr`] and possibly the FTZ/DAZ bits set
+/// (valid on every x86-64 CPU), restoring the caller's value afterwards.
+#[inline]
+pub fn write_mxcsr(v: u32) {
+    // SAFETY: `ldmxcsr` loads a valid MXCSR value (reserved bits as read).
+    unsafe {
+        core::arch::asm!("ldmxcsr [{}]", in(reg) &v, options(nostack, preserves_flags, readonly));
+    }
+}
+
 /// CPU capabilities relevant to the kernel paths.
 #[derive(Clone, Copy, Debug)]
 pub struct Features {
