@@ -88,7 +88,7 @@ pub fn input_class(name: &str, cells: usize, obs_dim: usize) -> Option<(Vec<f32>
         "subnormal" => {
             let sub = |i: usize| {
                 let v = f32::from_bits(1 + (i as u32).wrapping_mul(2_654_435_761) % 0x007F_FFFF);
-                if i % 2 == 0 {
+                if i.is_multiple_of(2) {
                     v
                 } else {
                     -v

@@ -1,7 +1,9 @@
 //! Full-tick latency at the paper's sizes (map 30x20, latent 128, context
 //! 32, CFM 3x256, K = 10) for f32, f16 and int8 weights on every kernel
-//! path this CPU supports, one pinned core, all configurations interleaved
-//! in one run. Writes the table to `docs/benchmarks.md`.
+//! path this CPU supports (weights packed at load, `Policy::with_arena`),
+//! plus each dtype on subnormal inputs on the detected path, one pinned
+//! core, all configurations interleaved in one run. Writes the table to
+//! `docs/benchmarks.md`.
 //!
 //! Reproduce: `cargo bench -p dreamflow-bench --bench tick`
 //! (`DREAMFLOW_BENCH_TICKS=N` changes the samples per configuration).
@@ -43,38 +45,65 @@ fn main() {
     struct Config<'w> {
         dtype: Dtype,
         path: KernelPath,
+        /// Inputs with every other value subnormal (the time must not move).
+        subnormal: bool,
         policy: Box<Policy<'w>>,
         samples: Vec<Duration>,
     }
     // Every policy packed at load (`Policy::with_arena`), as the runtime
     // binds them; the arenas are allocated first (they outlive the policies).
-    let mut arenas: Vec<Vec<u8>> = files
-        .iter()
+    // Each dtype also runs on subnormal inputs on the detected path.
+    let runs: Vec<(usize, KernelPath, bool)> = (0..files.len())
         .flat_map(|f| {
             paths
                 .iter()
-                .map(move |&p| vec![0u8; Policy::arena_len_for(f, p).unwrap()])
+                .map(move |&p| (f, p, false))
+                .chain([(f, KernelPath::detect(), true)])
         })
         .collect();
-    let mut arena_iter = arenas.iter_mut();
+    let mut arenas: Vec<Vec<u8>> = runs
+        .iter()
+        .map(|&(f, p, _)| vec![0u8; Policy::arena_len_for(&files[f], p).unwrap()])
+        .collect();
     let mut configs: Vec<Config> = Vec::new();
-    for (file, &dtype) in files.iter().zip(&dtypes) {
-        for &path in &paths {
-            let arena = arena_iter.next().unwrap();
-            configs.push(Config {
-                dtype,
-                path,
-                policy: Box::new(Policy::with_arena(file, path, arena).unwrap()),
-                samples: Vec::with_capacity(ticks),
-            });
-        }
+    for (&(f, path, subnormal), arena) in runs.iter().zip(arenas.iter_mut()) {
+        configs.push(Config {
+            dtype: dtypes[f],
+            path,
+            subnormal,
+            policy: Box::new(Policy::with_arena(&files[f], path, arena).unwrap()),
+            samples: Vec::with_capacity(ticks),
+        });
     }
     let cfg = configs[0].policy.config().clone();
     let mut gen = InputGen::new(5);
     let inputs: Vec<(Vec<f32>, Vec<f32>)> = (0..16)
         .map(|_| (gen.height_map(cfg.map.cells(), 0.2), gen.obs(cfg.obs_dim)))
         .collect();
+    // The same inputs with every other value (map and observation)
+    // replaced by a subnormal of either sign.
+    let subnormal_inputs: Vec<(Vec<f32>, Vec<f32>)> = inputs
+        .iter()
+        .map(|(m, o)| {
+            let sub = |v: &Vec<f32>| -> Vec<f32> {
+                v.iter()
+                    .enumerate()
+                    .map(|(i, &x)| match i % 4 {
+                        0 => f32::MIN_POSITIVE / 3.0,
+                        2 => -f32::MIN_POSITIVE / 7.0,
+                        _ => x,
+                    })
+                    .collect()
+            };
+            (sub(m), sub(o))
+        })
+        .collect();
     for c in configs.iter_mut() {
+        let inputs = if c.subnormal {
+            &subnormal_inputs
+        } else {
+            &inputs
+        };
         c.policy.reset_history(&inputs[0].1).unwrap();
         for (map, obs) in inputs.iter().cycle().take(500) {
             black_box(c.policy.tick(map, obs).unwrap());
@@ -83,6 +112,11 @@ fn main() {
     // Interleave: every round runs each configuration for `per_round` ticks.
     for _ in 0..ROUNDS {
         for c in configs.iter_mut() {
+            let inputs = if c.subnormal {
+                &subnormal_inputs
+            } else {
+                &inputs
+            };
             for (map, obs) in inputs.iter().cycle().take(per_round) {
                 let t0 = Instant::now();
                 black_box(c.policy.tick(black_box(map), black_box(obs)).unwrap());
@@ -111,14 +145,14 @@ fn main() {
         .map(|c| weight_bytes_per_tick(&c.policy))
         .collect();
     let stage_table = stage_breakdown(&files, &dtypes, &inputs, per_round * ROUNDS / 4);
-    let stats: Vec<(Dtype, KernelPath, Stats)> = configs
+    let stats: Vec<(Dtype, KernelPath, bool, Stats)> = configs
         .iter_mut()
-        .map(|c| (c.dtype, c.path, Stats::of(&mut c.samples)))
+        .map(|c| (c.dtype, c.path, c.subnormal, Stats::of(&mut c.samples)))
         .collect();
     let base = stats
         .iter()
         .find(|s| s.0 == Dtype::F32 && s.1 == KernelPath::Portable)
-        .map(|s| s.2.median)
+        .map(|s| s.3.median)
         .unwrap();
     let mut table = String::new();
     table.push_str(&format!(
@@ -132,11 +166,24 @@ fn main() {
         per_round * ROUNDS,
         cpu_model()
     ));
-    for ((dtype, path, s), b) in stats.iter().zip(&bytes) {
+    for ((dtype, path, subnormal, s), b) in stats.iter().zip(&bytes) {
+        let kernels = if *subnormal {
+            let ordinary = stats
+                .iter()
+                .find(|o| o.0 == *dtype && o.1 == *path && !o.2)
+                .map_or(s.median, |o| o.3.median);
+            format!(
+                "{}, subnormal inputs ({:+.1}% vs ordinary)",
+                path.name(),
+                (s.median.as_secs_f64() / ordinary.as_secs_f64() - 1.0) * 100.0
+            )
+        } else {
+            path.name().to_string()
+        };
         table.push_str(&format!(
             "| {} | {} | {} | {} | {} | {} | {:.1} | {:.2} MB | {:.1} | {:.2}x |\n",
             dtype.name(),
-            path.name(),
+            kernels,
             us(s.median),
             us(s.p99),
             us(s.max),

@@ -251,7 +251,10 @@ pub fn dense_packed(
             (KernelPath::Avx2 | KernelPath::Avx512 | KernelPath::Avx512Vnni, 8) => unsafe {
                 x86::dense_f32_packed_avx2(d, rows, cols, x, bias, y)
             },
-            _ => packed::dense_float_packed(p, x, bias, y),
+            _ => {
+                let _ = d;
+                packed::dense_float_packed(p, x, bias, y)
+            }
         },
         PackedData::F16(d) => match (path, p.lanes()) {
             // SAFETY: as for f32.
@@ -263,7 +266,10 @@ pub fn dense_packed(
             (KernelPath::Avx2 | KernelPath::Avx512 | KernelPath::Avx512Vnni, 8) => unsafe {
                 x86::dense_f16_packed_avx2(d, rows, cols, x, bias, y)
             },
-            _ => packed::dense_float_packed(p, x, bias, y),
+            _ => {
+                let _ = d;
+                packed::dense_float_packed(p, x, bias, y)
+            }
         },
         PackedData::I8 {
             q,

@@ -168,14 +168,14 @@ impl<'a> Packed<'a> {
                     .take::<i8>(blocks * lanes * groups * I8_GROUP)
                     .ok_or(needed)?;
                 let sums = arena.take::<i32>(blocks * lanes).ok_or(needed)?;
-                for j in 0..rows {
+                for (j, sum) in sums.iter_mut().enumerate().take(rows) {
                     let (b, r) = (j / lanes, j % lanes);
                     let row = q.row(j);
                     for (i, &v) in row.iter().enumerate() {
                         let (g, t) = (i / I8_GROUP, i % I8_GROUP);
                         out[((b * groups + g) * lanes + r) * I8_GROUP + t] = v;
                     }
-                    sums[j] = row.iter().map(|&v| v as i32).sum();
+                    *sum = row.iter().map(|&v| v as i32).sum();
                 }
                 PackedData::I8 {
                     q: out,

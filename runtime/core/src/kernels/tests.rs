@@ -368,13 +368,13 @@ fn activations_are_bit_identical_on_every_path() {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
 #[test]
 fn split_codes_simd_matches_scalar() {
     if !KernelPath::Avx512.is_supported() {
         std::eprintln!("SKIP: AVX-512 not supported on this CPU");
         return;
     }
-    #[cfg(target_arch = "x86_64")]
     for n in 1..200usize {
         let xq: Vec<i16> = (0..n)
             .map(|i| ((i as i32 * 7919) % 32767 - 16383) as i16)
