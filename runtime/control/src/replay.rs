@@ -257,7 +257,10 @@ pub fn replay(log: &[u8], weights: &[u8]) -> Result<ReplayReport, ReplayError> {
     let path = KernelPath::from_name(&header.kernels)
         .filter(|p| p.is_supported())
         .ok_or_else(|| ReplayError::Kernels(header.kernels.clone()))?;
-    let policy = Policy::with_path(&file, path).map_err(ReplayError::Weights)?;
+    // Packed at load like the deployed runtime, so the replay computes the
+    // same values the recorded loop did.
+    let mut arena = vec![0u8; Policy::arena_len_for(&file, path).map_err(ReplayError::Weights)?];
+    let policy = Policy::with_arena(&file, path, &mut arena).map_err(ReplayError::Weights)?;
     let mut ctl = Box::new(Controller::new(cfg, policy));
     let cells = header.map_cells as usize;
     let len = header.record_len as usize;

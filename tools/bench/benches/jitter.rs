@@ -39,7 +39,10 @@ fn busy_load(stop: Arc<AtomicBool>) -> std::thread::JoinHandle<u64> {
 
 fn run(seconds: u64, spin_us: u32, cfg: &Config, file: &WeightFile<'_>) -> LoopStats {
     let ticks = seconds * cfg.rates.loop_hz as u64;
-    let mut ctl = Box::new(Controller::new(cfg.clone(), Policy::new(file).unwrap()));
+    let kernels = dreamflow_core::KernelPath::detect();
+    let mut arena = vec![0u8; Policy::arena_len_for(file, kernels).unwrap()];
+    let policy = Policy::with_arena(file, kernels, &mut arena).unwrap();
+    let mut ctl = Box::new(Controller::new(cfg.clone(), policy));
     let mut inputs = Box::new(StepInputs {
         state: Some(RobotState {
             projected_gravity: [0.0, 0.0, -1.0],

@@ -73,7 +73,10 @@ pub fn run(config: &Path, seconds: Option<f64>) -> Result<(), String> {
     let buf = crate::files::read_weights(&wpath).map_err(|e| format!("io.weights: {e}"))?;
     let file = WeightFile::parse(buf.bytes())
         .map_err(|e| format!("io.weights: {}: {e}", wpath.display()))?;
-    let policy = Policy::new(&file).map_err(|e| format!("io.weights: {}: {e}", wpath.display()))?;
+    let werr = |e: dreamflow_core::LoadError| format!("io.weights: {}: {e}", wpath.display());
+    let kernels = dreamflow_core::KernelPath::detect();
+    let mut arena = vec![0u8; Policy::arena_len_for(&file, kernels).map_err(werr)?];
+    let policy = Policy::with_arena(&file, kernels, &mut arena).map_err(werr)?;
     let geo = policy.config().map;
     let cells = geo.cells();
     // The operator first: the robot link after it sends the e-stop on the

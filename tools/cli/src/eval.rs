@@ -218,7 +218,9 @@ fn episode(
     econfig: &EpisodeConfig,
     seed: u64,
 ) -> Result<(EpisodeRecord, Vec<Pose>, Vec<f64>), String> {
-    let policy = Policy::new(file).map_err(|e| e.to_string())?;
+    let kernels = dreamflow_core::KernelPath::detect();
+    let mut arena = vec![0u8; Policy::arena_len_for(file, kernels).map_err(|e| e.to_string())?];
+    let policy = Policy::with_arena(file, kernels, &mut arena).map_err(|e| e.to_string())?;
     let geo = policy.config().map;
     let mut ctl = Box::new(Controller::new(cfg.clone(), policy));
     let mut robot = SimRobot::new(s, seed, &geo, econfig);

@@ -395,7 +395,8 @@ fn run_ticks(
             path.name()
         ));
     }
-    let mut p = Box::new(Policy::with_path(&wf, path).map_err(|e| e.to_string())?);
+    let mut arena = vec![0u8; Policy::arena_len_for(&wf, path).map_err(|e| e.to_string())?];
+    let mut p = Box::new(Policy::with_arena(&wf, path, &mut arena).map_err(|e| e.to_string())?);
     let cfg = p.config().clone();
     println!(
         "{label}: model `{}` ({}), kernels {}",

@@ -57,7 +57,8 @@ pub fn run(file: &Path, inputs: &Path, out: &Path, kernels: Option<String>) -> R
         Some(n) => KernelPath::from_name(&n).ok_or(format!("unknown kernel path `{n}`"))?,
         None => KernelPath::detect(),
     };
-    let mut p = Box::new(Policy::with_path(&wf, path).map_err(|e| e.to_string())?);
+    let mut arena = vec![0u8; Policy::arena_len_for(&wf, path).map_err(|e| e.to_string())?];
+    let mut p = Box::new(Policy::with_arena(&wf, path, &mut arena).map_err(|e| e.to_string())?);
     let cfg = p.config().clone();
     let raw =
         crate::files::read_capped(inputs, crate::files::MAX_STAGE_INPUTS_BYTES, "stage inputs")?;

@@ -63,7 +63,9 @@ pub fn run_loop(
     };
     let buf = weights(weights_path)?;
     let file = WeightFile::parse(buf.bytes()).map_err(|e| e.to_string())?;
-    let policy = Policy::new(&file).map_err(|e| e.to_string())?;
+    let kernels = dreamflow_core::KernelPath::detect();
+    let mut arena = vec![0u8; Policy::arena_len_for(&file, kernels).map_err(|e| e.to_string())?];
+    let policy = Policy::with_arena(&file, kernels, &mut arena).map_err(|e| e.to_string())?;
     let cells = policy.config().map.cells();
     guard::say(format_args!(
         "model `{}` ({}), kernels {}",
