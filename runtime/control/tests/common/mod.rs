@@ -28,8 +28,15 @@ pub fn greedy_fixture() -> AlignedBuf {
     })
 }
 
+/// A controller on the policy packed at load, as the runtime binds it (and
+/// as `replay` does). The packing arena lives as long as the test process.
 pub fn controller<'w>(file: &'w WeightFile<'w>, cfg: Config) -> Box<Controller<'w>> {
-    Box::new(Controller::new(cfg, Policy::new(file).unwrap()))
+    let path = dreamflow_core::KernelPath::detect();
+    let arena = vec![0u8; Policy::arena_len_for(file, path).unwrap()].leak();
+    Box::new(Controller::new(
+        cfg,
+        Policy::with_arena(file, path, arena).unwrap(),
+    ))
 }
 
 /// Robot and world: the robot tracks the command exactly.
