@@ -220,6 +220,30 @@ pub fn dense(
     Ok(())
 }
 
+/// Dispatch of a packed float layer: the AVX-512 kernel for 16 lanes, the
+/// AVX2 kernel for 8 (on either path: AVX-512 implies AVX2), else the safe
+/// packed loop. Used only inside [`dense_packed`], after its length checks.
+macro_rules! float_packed {
+    ($path:expr, $p:expr, $d:expr, $x:expr, $bias:expr, $y:expr, $k512:ident, $k256:ident) => {
+        match ($path, $p.lanes()) {
+            // SAFETY: `Kernels` proves the path is supported; `Packed::pack`
+            // sized the data for its lanes; lengths checked in `dense_packed`.
+            #[cfg(target_arch = "x86_64")]
+            (KernelPath::Avx512 | KernelPath::Avx512Vnni, 16) => unsafe {
+                x86::$k512($d, $p.shape().0, $p.shape().1, $x, $bias, $y)
+            },
+            #[cfg(target_arch = "x86_64")]
+            (KernelPath::Avx2 | KernelPath::Avx512 | KernelPath::Avx512Vnni, 8) => unsafe {
+                x86::$k256($d, $p.shape().0, $p.shape().1, $x, $bias, $y)
+            },
+            _ => {
+                let _ = $d;
+                packed::dense_float_packed($p, $x, $bias, $y)
+            }
+        }
+    };
+}
+
 /// `y = W x + bias` on a layer packed at load ([`packed`]). int8 layers
 /// quantize `x` into `xq` and split the codes into `words` (two words per
 /// 4 columns). Refuses slices shorter than the shape.
@@ -239,38 +263,30 @@ pub fn dense_packed(
     let (x, y, bias) = (&x[..cols], &mut y[..rows], &bias[..rows]);
     let path = kernels.0;
     match p.data() {
-        PackedData::F32(d) => match (path, p.lanes()) {
-            // SAFETY: `Kernels` proves the path is supported (AVX-512
-            // implies AVX2); `Packed::pack` sized `d` for `lanes`; lengths
-            // checked above.
-            #[cfg(target_arch = "x86_64")]
-            (KernelPath::Avx512 | KernelPath::Avx512Vnni, 16) => unsafe {
-                x86::dense_f32_packed_avx512(d, rows, cols, x, bias, y)
-            },
-            #[cfg(target_arch = "x86_64")]
-            (KernelPath::Avx2 | KernelPath::Avx512 | KernelPath::Avx512Vnni, 8) => unsafe {
-                x86::dense_f32_packed_avx2(d, rows, cols, x, bias, y)
-            },
-            _ => {
-                let _ = d;
-                packed::dense_float_packed(p, x, bias, y)
-            }
-        },
-        PackedData::F16(d) => match (path, p.lanes()) {
-            // SAFETY: as for f32.
-            #[cfg(target_arch = "x86_64")]
-            (KernelPath::Avx512 | KernelPath::Avx512Vnni, 16) => unsafe {
-                x86::dense_f16_packed_avx512(d, rows, cols, x, bias, y)
-            },
-            #[cfg(target_arch = "x86_64")]
-            (KernelPath::Avx2 | KernelPath::Avx512 | KernelPath::Avx512Vnni, 8) => unsafe {
-                x86::dense_f16_packed_avx2(d, rows, cols, x, bias, y)
-            },
-            _ => {
-                let _ = d;
-                packed::dense_float_packed(p, x, bias, y)
-            }
-        },
+        PackedData::F32(d) => {
+            float_packed!(
+                path,
+                p,
+                d,
+                x,
+                bias,
+                y,
+                dense_f32_packed_avx512,
+                dense_f32_packed_avx2
+            )
+        }
+        PackedData::F16(d) => {
+            float_packed!(
+                path,
+                p,
+                d,
+                x,
+                bias,
+                y,
+                dense_f16_packed_avx512,
+                dense_f16_packed_avx2
+            )
+        }
         PackedData::I8 {
             q,
             scales,
