@@ -97,8 +97,8 @@ pub enum KernelPath {
     Avx2,
     /// x86-64 AVX-512 F + BW.
     Avx512,
-    /// x86-64 AVX-512 F + BW + VNNI (int8 layers use `vpdpwssd`; f32 and
-    /// f16 layers are those of `Avx512`).
+    /// x86-64 AVX-512 F + BW + VNNI (packed int8 layers use `vpdpbusd`,
+    /// unpacked ones `vpdpwssd`; f32 and f16 layers are those of `Avx512`).
     Avx512Vnni,
     /// aarch64 NEON (f16 weights fall back to the portable kernel).
     Neon,

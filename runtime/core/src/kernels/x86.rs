@@ -6,9 +6,13 @@
 //! row `j < rows` has `cols` readable elements at `data[j * stride..]`, `x`
 //! (or `xq`) holds at least `cols` and `bias`/`y` at least `rows` values.
 //!
-//! Shape: four rows at a time, two accumulators per row, then one row at a
-//! time; column tails in scalar code. f32 sums are reordered against the
-//! reference (see the error bound in `kernels::tests`); int8 sums are exact.
+//! Shape on the file's row layout: four rows at a time, two accumulators
+//! per row, then one row at a time; column tails in scalar code. On the
+//! packed layouts (`kernels::packed`): four blocks of 8 or 16 rows at a
+//! time, then one, the input broadcast, no horizontal sums and no column
+//! tails, masked stores for the last rows. f32 sums are reordered against
+//! the reference (see the error bound in `kernels::tests`); int8 sums are
+//! exact.
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
