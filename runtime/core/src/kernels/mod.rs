@@ -263,6 +263,12 @@ pub fn dense_packed(
     let (x, y, bias) = (&x[..cols], &mut y[..rows], &bias[..rows]);
     let path = kernels.0;
     match p.data() {
+        // SAFETY: NEON is baseline on aarch64; `Packed::pack` sized `d` for
+        // 4 lanes; lengths checked above.
+        #[cfg(target_arch = "aarch64")]
+        PackedData::F32(d) if p.lanes() == 4 => unsafe {
+            neon::dense_f32_packed_neon(d, rows, cols, x, bias, y)
+        },
         PackedData::F32(d) => {
             float_packed!(
                 path,

@@ -1,6 +1,7 @@
 //! aarch64 NEON kernels (the Jetson's path; NEON is part of the aarch64
-//! baseline, so no detection is needed). f32 and int8 have NEON kernels;
-//! f16 weights use the portable kernel here. Same bounds contract and the
+//! baseline, so no detection is needed). f32 and int8 have NEON kernels
+//! (f32 also on the packed 4-lane layout of `kernels::packed`); f16 weights
+//! use the portable kernel here. Same bounds contract and the
 //! same shape as `x86.rs`: four rows at a time with fixed registers, then
 //! one row at a time; column tails in scalar code.
 
@@ -164,6 +165,83 @@ pub unsafe fn dense_i8_neon(
             *bias.get_unchecked(j),
         );
         j += 1;
+    }
+}
+
+/// `NB` blocks of 4 rows of the packed f32 layout (`kernels::packed`,
+/// 4 lanes): two accumulators per block (even and odd columns), the input
+/// broadcast by `vfmaq_n_f32`, no column tail.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // three arrays in lockstep
+unsafe fn blocks_f32<const NB: usize>(
+    base: *const f32,
+    bs: usize,
+    cols: usize,
+    xp: *const f32,
+) -> [float32x4_t; NB] {
+    let mut a = [vdupq_n_f32(0.0); NB];
+    let mut c = [vdupq_n_f32(0.0); NB];
+    let mut i = 0;
+    while i + 2 <= cols {
+        let (x0, x1) = (*xp.add(i), *xp.add(i + 1));
+        for k in 0..NB {
+            let r = base.add(k * bs + i * 4);
+            a[k] = vfmaq_n_f32(a[k], vld1q_f32(r), x0);
+            c[k] = vfmaq_n_f32(c[k], vld1q_f32(r.add(4)), x1);
+        }
+        i += 2;
+    }
+    if i < cols {
+        let x0 = *xp.add(i);
+        for k in 0..NB {
+            a[k] = vfmaq_n_f32(a[k], vld1q_f32(base.add(k * bs + i * 4)), x0);
+        }
+    }
+    for k in 0..NB {
+        a[k] = vaddq_f32(a[k], c[k]);
+    }
+    a
+}
+
+/// `y[j0..] = acc + bias[j0..]` for the block's valid rows (at most 4).
+#[inline(always)]
+unsafe fn store_rows_f32(acc: float32x4_t, b: *const f32, y: *mut f32, j0: usize, rows: usize) {
+    let mut v = [0f32; 4];
+    vst1q_f32(v.as_mut_ptr(), acc);
+    for (r, &s) in v.iter().enumerate().take((rows - j0).min(4)) {
+        *y.add(j0 + r) = s + *b.add(j0 + r);
+    }
+}
+
+/// f32 dense layer on the packed layout with 4 lanes: four blocks (16
+/// rows) at a time, then one.
+///
+/// # Safety
+/// `data` holds `rows.div_ceil(4) * 4 * cols` values; `x` holds `cols`,
+/// `bias` and `y` hold `rows` values.
+pub unsafe fn dense_f32_packed_neon(
+    data: &[f32],
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+) {
+    let blocks = rows.div_ceil(4);
+    let bs = cols * 4;
+    let (wp, xp, bp, yp) = (data.as_ptr(), x.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
+    let mut b = 0;
+    while b + 4 <= blocks {
+        let acc = blocks_f32::<4>(wp.add(b * bs), bs, cols, xp);
+        for (k, v) in acc.into_iter().enumerate() {
+            store_rows_f32(v, bp, yp, (b + k) * 4, rows);
+        }
+        b += 4;
+    }
+    while b < blocks {
+        let [v] = blocks_f32::<1>(wp.add(b * bs), bs, cols, xp);
+        store_rows_f32(v, bp, yp, b * 4, rows);
+        b += 1;
     }
 }
 

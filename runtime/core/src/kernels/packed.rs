@@ -6,7 +6,8 @@
 //! side allocates once at load, sized by the core) in the layout of one
 //! kernel path:
 //!
-//! - **f32 / f16** (`lanes` = 16 on AVX-512, 8 on AVX2): rows in blocks of
+//! - **f32 / f16** (`lanes` = 16 on AVX-512, 8 on AVX2, 4 on NEON for f32
+//!   only): rows in blocks of
 //!   `lanes`; block `b` holds, column after column, the `lanes` weights of
 //!   rows `b * lanes ..`: element `(j, i)` is at `b * cols * lanes + i *
 //!   lanes + (j % lanes)`, `b = j / lanes`. A kernel multiplies one vector
@@ -91,6 +92,7 @@ pub fn lanes_for(path: KernelPath, w: &Weights<'_>) -> Option<usize> {
         }
         (KernelPath::Avx2, Weights::F32(_) | Weights::F16(_)) => Some(8),
         (KernelPath::Avx512Vnni, Weights::I8 { .. }) => Some(16),
+        (KernelPath::Neon, Weights::F32(_)) => Some(4),
         _ => None,
     }
 }

@@ -64,11 +64,11 @@ fn run(path: KernelPath, w: &Weights<'_>, p: &Problem) -> Vec<f32> {
     y
 }
 
-/// Layouts the packed kernels are checked in: 8 lanes (AVX2 floats) and 16
-/// lanes (AVX-512 floats, the VNNI int8 groups). Packing is plain copying,
+/// Layouts the packed kernels are checked in: 4 lanes (NEON f32), 8 lanes
+/// (AVX2 floats) and 16 lanes (AVX-512 floats, the VNNI int8 groups). Packing is plain copying,
 /// so every layout is built on every CPU; a path without a kernel for it
 /// runs the safe packed loops.
-const PACK_LAYOUTS: [KernelPath; 2] = [KernelPath::Avx2, KernelPath::Avx512Vnni];
+const PACK_LAYOUTS: [KernelPath; 3] = [KernelPath::Neon, KernelPath::Avx2, KernelPath::Avx512Vnni];
 
 /// `w` packed in the layout of `layout` and run on `path`'s kernels, or
 /// `None` when that layout keeps `w` unpacked.
