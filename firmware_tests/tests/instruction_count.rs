@@ -2,10 +2,10 @@
 //! values: counted with callgrind (deterministic), for every dtype on the
 //! portable path and on the best SIMD path valgrind emulates (packed at
 //! load, as the runtime binds it), over ordinary, zero, extreme, NaN,
-//! infinite and subnormal inputs. (Valgrind ignores the flush-to-zero
-//! mode the tick sets, so the subnormal classes here also prove the code
-//! path has no value-dependent branch around subnormals; their timing is in
-//! `cargo bench --bench tick`.) Skips with a message when
+//! infinite and subnormal inputs. (The subnormal classes prove the code
+//! path has no value-dependent branch around subnormals, whatever
+//! valgrind does with the flush-to-zero mode the tick sets; their timing
+//! is in `cargo bench --bench tick`.) Skips with a message when
 //! valgrind is absent (`.ci/run` installs it, so CI always runs it).
 
 use dreamflow_core::Dtype;
