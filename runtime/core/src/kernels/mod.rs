@@ -1,12 +1,19 @@
 //! Dense matrix-vector kernels for f32, f16 and int8 weights, and the
 //! activations. Every fast kernel has a plain twin in [`reference`] and is
-//! property-tested against it (tests at the bottom of this file). The path
+//! property-tested against it (the suite is `kernels/tests.rs`). Shared
+//! plumbing lives in neutral modules the fast kernels import directly:
+//! [`matrix`] (the matrix view) and [`numeric`] (f16 widening, the int8
+//! epilogue). The path
 //! is chosen once, at model load, by [`KernelPath::detect`] (CPUID and
 //! XCR0 on x86-64; NEON is baseline on aarch64); any supported path can be
 //! forced for tests and benchmarks. Kernels never allocate, lock or panic,
 //! and their loop counts depend only on the shapes.
 
 pub mod activation;
+pub mod fpmode;
+pub mod matrix;
+pub mod numeric;
+pub mod packed;
 pub mod portable;
 pub mod quantize;
 pub mod reference;
@@ -19,59 +26,8 @@ mod x86;
 use crate::error::{check_len, StageError};
 use crate::weight_file::layout::Activation;
 use half::f16;
-
-/// A row-major matrix view: element `(j, i)` is `data[j * stride + i]`.
-/// Column sub-views of a wider matrix keep the parent's stride.
-#[derive(Clone, Copy, Debug)]
-pub struct MatRef<'a, T> {
-    /// Elements, starting at `(0, 0)` of the view.
-    pub data: &'a [T],
-    /// Number of rows (outputs).
-    pub rows: usize,
-    /// Number of columns (inputs).
-    pub cols: usize,
-    /// Distance between rows, in elements (`>= cols`).
-    pub stride: usize,
-}
-
-impl<'a, T> MatRef<'a, T> {
-    /// A view, if every row fits in `data`.
-    pub fn new(data: &'a [T], rows: usize, cols: usize, stride: usize) -> Option<Self> {
-        let fits = rows > 0
-            && cols > 0
-            && cols <= stride
-            && (rows - 1)
-                .checked_mul(stride)
-                .and_then(|v| v.checked_add(cols))
-                .is_some_and(|end| end <= data.len());
-        fits.then_some(Self {
-            data,
-            rows,
-            cols,
-            stride,
-        })
-    }
-
-    /// Whether every row fits in `data` (what [`Self::new`] checks; the
-    /// fields are public, so [`dense`] checks again before any SIMD load).
-    pub fn fits(&self) -> bool {
-        Self::new(self.data, self.rows, self.cols, self.stride).is_some()
-    }
-
-    /// Columns `start..start + n` of this view.
-    pub fn columns(&self, start: usize, n: usize) -> Option<Self> {
-        if start.checked_add(n)? > self.cols {
-            return None;
-        }
-        Self::new(self.data.get(start..)?, self.rows, n, self.stride)
-    }
-
-    /// Row `j` (`cols` elements). Panics if `j >= rows`; kernels only call
-    /// it with `j < rows`.
-    pub fn row(&self, j: usize) -> &'a [T] {
-        &self.data[j * self.stride..j * self.stride + self.cols]
-    }
-}
+pub use matrix::MatRef;
+pub use packed::{Arena, Packed, PackedData};
 
 /// Weights of one dense layer, in their stored type.
 #[derive(Clone, Copy, Debug)]
@@ -141,8 +97,8 @@ pub enum KernelPath {
     Avx2,
     /// x86-64 AVX-512 F + BW.
     Avx512,
-    /// x86-64 AVX-512 F + BW + VNNI (int8 layers use `vpdpwssd`; f32 and
-    /// f16 layers are those of `Avx512`).
+    /// x86-64 AVX-512 F + BW + VNNI (packed int8 layers use `vpdpbusd`,
+    /// unpacked ones `vpdpwssd`; f32 and f16 layers are those of `Avx512`).
     Avx512Vnni,
     /// aarch64 NEON (f16 weights fall back to the portable kernel).
     Neon,
@@ -262,6 +218,128 @@ pub fn dense(
         }
     }
     Ok(())
+}
+
+/// Dispatch of a packed float layer: the AVX-512 kernel for 16 lanes, the
+/// AVX2 kernel for 8 (on either path: AVX-512 implies AVX2), else the safe
+/// packed loop. Used only inside [`dense_packed`], after its length checks.
+macro_rules! float_packed {
+    ($path:expr, $p:expr, $d:expr, $x:expr, $bias:expr, $y:expr, $k512:ident, $k256:ident) => {
+        match ($path, $p.lanes()) {
+            // SAFETY: `Kernels` proves the path is supported; `Packed::pack`
+            // sized the data for its lanes; lengths checked in `dense_packed`.
+            #[cfg(target_arch = "x86_64")]
+            (KernelPath::Avx512 | KernelPath::Avx512Vnni, 16) => unsafe {
+                x86::$k512($d, $p.shape().0, $p.shape().1, $x, $bias, $y)
+            },
+            #[cfg(target_arch = "x86_64")]
+            (KernelPath::Avx2 | KernelPath::Avx512 | KernelPath::Avx512Vnni, 8) => unsafe {
+                x86::$k256($d, $p.shape().0, $p.shape().1, $x, $bias, $y)
+            },
+            _ => {
+                let _ = $d;
+                packed::dense_float_packed($p, $x, $bias, $y)
+            }
+        }
+    };
+}
+
+/// `y = W x + bias` on a layer packed at load ([`packed`]). int8 layers
+/// quantize `x` into `xq` and split the codes into `words` (two words per
+/// 4 columns). Refuses slices shorter than the shape.
+pub fn dense_packed(
+    kernels: Kernels,
+    p: &Packed<'_>,
+    x: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+    xq: &mut [i16],
+    words: &mut [u32],
+) -> Result<(), StageError> {
+    let (rows, cols) = p.shape();
+    check_len("dense input", x.len().min(cols), cols)?;
+    check_len("dense bias", bias.len().min(rows), rows)?;
+    check_len("dense output", y.len().min(rows), rows)?;
+    let (x, y, bias) = (&x[..cols], &mut y[..rows], &bias[..rows]);
+    let path = kernels.0;
+    match p.data() {
+        // SAFETY: NEON is baseline on aarch64; `Packed::pack` sized `d` for
+        // 4 lanes; lengths checked above.
+        #[cfg(target_arch = "aarch64")]
+        PackedData::F32(d) if p.lanes() == 4 => unsafe {
+            neon::dense_f32_packed_neon(d, rows, cols, x, bias, y)
+        },
+        PackedData::F32(d) => {
+            float_packed!(
+                path,
+                p,
+                d,
+                x,
+                bias,
+                y,
+                dense_f32_packed_avx512,
+                dense_f32_packed_avx2
+            )
+        }
+        PackedData::F16(d) => {
+            float_packed!(
+                path,
+                p,
+                d,
+                x,
+                bias,
+                y,
+                dense_f16_packed_avx512,
+                dense_f16_packed_avx2
+            )
+        }
+        PackedData::I8 {
+            q,
+            scales,
+            row_sums,
+        } => {
+            let groups = cols.div_ceil(packed::I8_GROUP);
+            check_len("int8 scratch", xq.len().min(cols), cols)?;
+            check_len("int8 code words", words.len().min(2 * groups), 2 * groups)?;
+            check_len("int8 scales", scales.len().min(rows), rows)?;
+            let xq = &mut xq[..cols];
+            let s = quantize_for(path, x, xq);
+            let (hi, lo) = words[..2 * groups].split_at_mut(groups);
+            match (path, p.lanes()) {
+                // SAFETY: `Kernels` proves VNNI; `Packed::pack` sized `q`
+                // and `row_sums` for 16 lanes; lengths checked above.
+                #[cfg(target_arch = "x86_64")]
+                (KernelPath::Avx512Vnni, 16) => unsafe {
+                    x86::split_codes_avx512(xq, hi, lo);
+                    x86::dense_i8_packed_vnni(q, row_sums, scales, rows, cols, hi, lo, s, bias, y)
+                },
+                _ => {
+                    let _ = (q, row_sums, hi, lo);
+                    packed::dense_i8_packed(p, xq, s, bias, y)
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// One layer: the packed kernel when the layer was packed at load, else
+/// [`dense`] on the file's layout.
+#[allow(clippy::too_many_arguments)]
+pub fn dense_layer(
+    kernels: Kernels,
+    w: &Weights<'_>,
+    p: Option<&Packed<'_>>,
+    x: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+    xq: &mut [i16],
+    words: &mut [u32],
+) -> Result<(), StageError> {
+    match p {
+        Some(p) => dense_packed(kernels, p, x, bias, y, xq, words),
+        None => dense(kernels, w, x, bias, y, xq),
+    }
 }
 
 fn quantize_for(path: KernelPath, x: &[f32], xq: &mut [i16]) -> f32 {
