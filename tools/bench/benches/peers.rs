@@ -307,10 +307,17 @@ fn main() {
     let cache = target.join(format!("peers/{}-{key:016x}", cfg.model_id_str()));
     let graphs = export_graphs(&python, &script, &cache, &dfw[0]);
 
+    // Ours packed at load (`Policy::with_arena`), as the runtime binds its
+    // policies; the arenas are allocated first (they outlive the policies).
+    let mut arenas: Vec<Vec<u8>> = (0..2 * dtypes.len())
+        .map(|k| vec![0u8; Policy::arena_len_for(&files[k / 2], path).unwrap()])
+        .collect();
     let mut skips: Vec<String> = Vec::new();
     let mut configs: Vec<Config> = Vec::new();
+    let mut arena_iter = arenas.iter_mut();
     for (i, &dtype) in dtypes.iter().enumerate() {
         for (sub, inputs) in [(false, &normal), (true, &subnormal)] {
+            let arena = arena_iter.next().unwrap();
             configs.push(Config {
                 label: format!(
                     "DreamFlow {} ({}){}",
@@ -322,7 +329,7 @@ fn main() {
                 dtype,
                 subnormal: sub,
                 runner: Box::new(Ours {
-                    policy: Box::new(Policy::with_path(&files[i], path).unwrap()),
+                    policy: Box::new(Policy::with_arena(&files[i], path, arena).unwrap()),
                     obs0: inputs[0].1.clone(),
                 }),
                 samples: Vec::with_capacity(ticks),
