@@ -164,18 +164,17 @@ impl<'w> Network<'w> {
             };
             let input = if i == from { x } else { &src[..l.in_dim()] };
             let y = &mut dst[..l.out_dim()];
-            kernels::dense_layer(
+            s.nonfinite += kernels::dense_layer_act(
                 path,
                 &l.weights,
                 l.packed.as_ref(),
+                l.activation,
                 input,
                 l.bias,
                 y,
                 &mut s.xq,
                 &mut s.words,
             )?;
-            s.nonfinite += kernels::count_nonfinite(y);
-            kernels::activate(path, l.activation, y);
             last = (i - from) % 2;
         }
         out.copy_from_slice(&s.bufs[last][..out.len()]);

@@ -65,6 +65,9 @@ pub struct Policy<'w> {
     tau_table: Option<&'w [f32]>,
     /// The `z` columns of the first CFM layer, packed, when packed.
     w_z: Option<Packed<'w>>,
+    /// The context columns of the first CFM layer (`W_c c + b`, once per
+    /// tick), packed, when packed.
+    w_c: Option<Packed<'w>>,
     obs_scaling: ObsScaling<MAX_OBS>,
     scratch: Scratch,
     map: [f32; MAX_MAP_CELLS],
@@ -120,6 +123,7 @@ impl<'w> Policy<'w> {
             tau_codes,
             tau_table: None,
             w_z: None,
+            w_c: None,
             obs_scaling,
             scratch: Scratch::new(),
             map: [0.0; MAX_MAP_CELLS],
@@ -172,19 +176,19 @@ impl<'w> Policy<'w> {
     }
 
     /// Bytes of the arena [`Self::pack`] needs: the layers the kernel path
-    /// runs packed (every layer but the CFM's first, whose `z` columns are
+    /// runs packed (every layer but the CFM's first, whose `c` and `z` columns are
     /// packed on their own), the tau table, and 64 bytes of alignment slack.
     pub fn arena_len(&self) -> usize {
         let path = self.path;
         let hidden = self.nets[NetworkId::Cfm as usize].layers[0].out_dim();
-        let w_z = self
-            .cfm_split()
-            .map_or(0, |(_, _, w_z)| Packed::bytes(path.path(), &w_z));
+        let w_cz = self.cfm_split().map_or(0, |(_, w_c, w_z)| {
+            Packed::bytes(path.path(), &w_c) + Packed::bytes(path.path(), &w_z)
+        });
         self.nets
             .iter()
             .map(|n| n.packed_bytes(path, usize::from(n.id == NetworkId::Cfm)))
             .sum::<usize>()
-            + w_z
+            + w_cz
             + packed::chunk_bytes::<f32>(self.config.cfm_steps * hidden)
             + Arena::SLACK
     }
@@ -216,7 +220,8 @@ impl<'w> Policy<'w> {
             net.pack(path, &mut arena, from)
                 .map_err(|_| too_small(found))?;
         }
-        let (w_tau, _, w_z) = self.cfm_split().map_err(|_| too_small(found))?;
+        let (w_tau, w_c, w_z) = self.cfm_split().map_err(|_| too_small(found))?;
+        self.w_c = Packed::pack(path.path(), &w_c, &mut arena).map_err(|_| too_small(found))?;
         self.w_z = Packed::pack(path.path(), &w_z, &mut arena).map_err(|_| too_small(found))?;
         let (steps, td) = (self.config.cfm_steps, self.config.tau_dim);
         let hidden = w_tau.shape().0;
@@ -298,7 +303,16 @@ impl<'w> Policy<'w> {
         let xq = &mut self.scratch.xq;
         let pre = &mut self.pre[..hidden];
         let h = &mut self.h[..hidden];
-        kernels::dense(self.path, &w_c, c, first.bias, pre, xq)?;
+        kernels::dense_layer(
+            self.path,
+            &w_c,
+            self.w_c.as_ref(),
+            c,
+            first.bias,
+            pre,
+            xq,
+            &mut self.scratch.words,
+        )?;
         z_hat.copy_from_slice(z_e);
         let dt = 1.0 / cfg.cfm_steps as f32;
         let v = &mut self.v[..ld];
@@ -316,18 +330,17 @@ impl<'w> Policy<'w> {
                     kernels::dense(self.path, &w_tau, &code[..td], pre, t, &mut self.scratch.xq)?
                 }
             }
-            kernels::dense_layer(
+            self.scratch.nonfinite += kernels::dense_layer_act(
                 self.path,
                 &w_z,
                 self.w_z.as_ref(),
+                first.activation,
                 z_hat,
                 t,
                 h,
                 &mut self.scratch.xq,
                 &mut self.scratch.words,
             )?;
-            self.scratch.nonfinite += kernels::count_nonfinite(h);
-            kernels::activate(self.path, first.activation, h);
             net.forward_from(1, self.path, h, v, &mut self.scratch)?;
             for (z, dv) in z_hat.iter_mut().zip(v.iter()) {
                 *z += dt * *dv;

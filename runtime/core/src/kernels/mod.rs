@@ -256,12 +256,30 @@ pub fn dense_packed(
     xq: &mut [i16],
     words: &mut [u32],
 ) -> Result<(), StageError> {
+    dense_packed_act(kernels, p, Activation::Identity, x, bias, y, xq, words).map(|_| ())
+}
+
+/// [`dense_packed`], and where the kernel fuses them (int8 on AVX-512
+/// VNNI) the non-finite count and `act` in its epilogue: `Some(count)`
+/// when `act` was applied, `None` when the caller still has to.
+#[allow(clippy::too_many_arguments)]
+fn dense_packed_act(
+    kernels: Kernels,
+    p: &Packed<'_>,
+    act: Activation,
+    x: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+    xq: &mut [i16],
+    words: &mut [u32],
+) -> Result<Option<u32>, StageError> {
     let (rows, cols) = p.shape();
     check_len("dense input", x.len().min(cols), cols)?;
     check_len("dense bias", bias.len().min(rows), rows)?;
     check_len("dense output", y.len().min(rows), rows)?;
     let (x, y, bias) = (&x[..cols], &mut y[..rows], &bias[..rows]);
     let path = kernels.0;
+    let _ = act;
     match p.data() {
         // SAFETY: NEON is baseline on aarch64; `Packed::pack` sized `d` for
         // 4 lanes; lengths checked above.
@@ -303,24 +321,28 @@ pub fn dense_packed(
             check_len("int8 code words", words.len().min(2 * groups), 2 * groups)?;
             check_len("int8 scales", scales.len().min(rows), rows)?;
             let xq = &mut xq[..cols];
-            let s = quantize_for(path, x, xq);
             let (hi, lo) = words[..2 * groups].split_at_mut(groups);
             match (path, p.lanes()) {
                 // SAFETY: `Kernels` proves VNNI; `Packed::pack` sized `q`
                 // and `row_sums` for 16 lanes; lengths checked above.
+                // Quantizing and splitting the codes are one pass.
                 #[cfg(target_arch = "x86_64")]
                 (KernelPath::Avx512Vnni, 16) => unsafe {
-                    x86::split_codes_avx512(xq, hi, lo);
-                    x86::dense_i8_packed_vnni(q, row_sums, scales, rows, cols, hi, lo, s, bias, y)
+                    let s = x86::quantize_split_avx512(x, hi, lo);
+                    let n = x86::dense_i8_packed_vnni(
+                        q, row_sums, scales, rows, cols, hi, lo, s, bias, y, act,
+                    );
+                    return Ok(Some(n));
                 },
                 _ => {
                     let _ = (q, row_sums, hi, lo);
+                    let s = quantize_for(path, x, xq);
                     packed::dense_i8_packed(p, xq, s, bias, y)
                 }
             }
         }
     }
-    Ok(())
+    Ok(None)
 }
 
 /// One layer: the packed kernel when the layer was packed at load, else
@@ -340,6 +362,42 @@ pub fn dense_layer(
         Some(p) => dense_packed(kernels, p, x, bias, y, xq, words),
         None => dense(kernels, w, x, bias, y, xq),
     }
+}
+
+/// One layer followed by its activation: `y = act(W x + bias)`, returning
+/// the number of non-finite values in `W x + bias` (before the activation,
+/// as [`count_nonfinite`] counts them). Results are bit-identical to
+/// [`dense_layer`], then [`count_nonfinite`], then [`activate`]: the packed
+/// int8 kernel on AVX-512 VNNI does both in its epilogue, on each group of
+/// row blocks just stored (still in L1, and the activation's arithmetic
+/// overlaps the next blocks' weight loads), with [`activation::apply`]
+/// itself; every other kernel runs the three passes.
+#[allow(clippy::too_many_arguments)]
+pub fn dense_layer_act(
+    kernels: Kernels,
+    w: &Weights<'_>,
+    p: Option<&Packed<'_>>,
+    act: Activation,
+    x: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+    xq: &mut [i16],
+    words: &mut [u32],
+) -> Result<u32, StageError> {
+    let fused = match p {
+        Some(p) => dense_packed_act(kernels, p, act, x, bias, y, xq, words)?,
+        None => {
+            dense(kernels, w, x, bias, y, xq)?;
+            None
+        }
+    };
+    // Both calls above checked `y.len() >= rows`.
+    let y = &mut y[..w.shape().0];
+    Ok(fused.unwrap_or_else(|| {
+        let n = count_nonfinite(y);
+        activate(kernels, act, y);
+        n
+    }))
 }
 
 fn quantize_for(path: KernelPath, x: &[f32], xq: &mut [i16]) -> f32 {

@@ -19,7 +19,8 @@
 pub const STEP_ERROR: f32 = 0.5 + Q_MAX * f32::EPSILON;
 /// Largest quantized magnitude.
 pub const Q_MAX: f32 = 16383.0;
-const ROUND_MAGIC: f32 = 12_582_912.0;
+/// 1.5 * 2^23: adding and subtracting it rounds to the nearest integer.
+pub const ROUND_MAGIC: f32 = 12_582_912.0;
 /// Smallest range quantized: keeps `1 / s_x` finite for an all-zero input.
 pub const MIN_RANGE: f32 = 1e-30;
 
@@ -29,14 +30,7 @@ pub const MIN_RANGE: f32 = 1e-30;
 /// which the final output check catches.
 #[inline(always)]
 pub fn quantize(x: &[f32], out: &mut [i16]) -> f32 {
-    // max |x| as an integer max over the magnitude bits: for non-negative
-    // floats the bit patterns sort like the values, and an integer max
-    // vectorizes without NaN rules (a NaN input gives a NaN scale).
-    let mut max_bits = 0u32;
-    for &v in x {
-        max_bits = max_bits.max(v.to_bits() & 0x7FFF_FFFF);
-    }
-    let scale = f32::from_bits(max_bits).max(MIN_RANGE) / Q_MAX;
+    let scale = scale(x);
     let inv = 1.0 / scale;
     for (o, &v) in out.iter_mut().zip(x) {
         // Round to nearest even by the magic-number add; the low mantissa
@@ -45,6 +39,23 @@ pub fn quantize(x: &[f32], out: &mut [i16]) -> f32 {
         *o = (shifted.to_bits() as i32).wrapping_sub(ROUND_MAGIC.to_bits() as i32) as i16;
     }
     scale
+}
+
+/// The scale `s_x` [`quantize`] uses for `x`: `max(max|x|, MIN_RANGE) /
+/// Q_MAX`. Fused kernels (`x86::quantize_split_avx512`) call it so they
+/// quantize with the same scale; the codes are then `round(clamp(x * (1 /
+/// s_x), -Q_MAX, Q_MAX))`, rounded by adding and subtracting
+/// [`ROUND_MAGIC`].
+#[inline(always)]
+pub fn scale(x: &[f32]) -> f32 {
+    // max |x| as an integer max over the magnitude bits: for non-negative
+    // floats the bit patterns sort like the values, and an integer max
+    // vectorizes without NaN rules (a NaN input gives a NaN scale).
+    let mut max_bits = 0u32;
+    for &v in x {
+        max_bits = max_bits.max(v.to_bits() & 0x7FFF_FFFF);
+    }
+    f32::from_bits(max_bits).max(MIN_RANGE) / Q_MAX
 }
 
 #[cfg(test)]

@@ -370,21 +370,127 @@ fn activations_are_bit_identical_on_every_path() {
 
 #[cfg(target_arch = "x86_64")]
 #[test]
-fn split_codes_simd_matches_scalar() {
+fn quantize_split_fused_matches_two_passes() {
     if !KernelPath::Avx512.is_supported() {
         std::eprintln!("SKIP: AVX-512 not supported on this CPU");
         return;
     }
-    for n in 1..200usize {
-        let xq: Vec<i16> = (0..n)
-            .map(|i| ((i as i32 * 7919) % 32767 - 16383) as i16)
-            .collect();
-        let g = n.div_ceil(4);
-        let (mut h0, mut l0) = (vec![0u32; g], vec![0u32; g]);
-        let (mut h1, mut l1) = (vec![7u32; g], vec![7u32; g]);
-        packed::split_codes(&xq, &mut h0, &mut l0);
-        // SAFETY: AVX-512 checked above; the word slices hold g values.
-        unsafe { x86::split_codes_avx512(&xq, &mut h1, &mut l1) };
-        assert_eq!((h0, l0), (h1, l1), "n = {n}");
+    let specials = [
+        0.0,
+        -0.0,
+        1e-38,
+        -1e-45,
+        f32::MIN_POSITIVE / 3.0,
+        1e30,
+        -1e30,
+        f32::MAX,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        f32::NAN,
+    ];
+    let mut state = 0x9E37_79B9u32;
+    for n in 1..300usize {
+        for case in 0..4 {
+            let x: Vec<f32> = (0..n)
+                .map(|i| {
+                    state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    match case {
+                        0 => (state >> 8) as f32 / (1u32 << 24) as f32 * 8.0 - 4.0,
+                        // Exact ties of the rounding: halves of the step.
+                        1 => (i as f32 - n as f32 / 2.0) * 0.5,
+                        2 => f32::from_bits(state),
+                        _ => specials[i % specials.len()],
+                    }
+                })
+                .collect();
+            let g = n.div_ceil(4);
+            let mut xq = vec![0i16; n];
+            let (mut h0, mut l0) = (vec![0u32; g], vec![0u32; g]);
+            let (mut h1, mut l1) = (vec![7u32; g], vec![7u32; g]);
+            let s0 = quantize::quantize(&x, &mut xq);
+            packed::split_codes(&xq, &mut h0, &mut l0);
+            // SAFETY: AVX-512 checked above; the word slices hold g values.
+            let s1 = unsafe { x86::quantize_split_avx512(&x, &mut h1, &mut l1) };
+            assert_eq!(s0.to_bits(), s1.to_bits(), "scale, n = {n}, case {case}");
+            assert_eq!((h0, l0), (h1, l1), "n = {n}, case {case}");
+        }
+    }
+}
+
+/// [`dense_layer_act`] (fused epilogue where the kernel has one) against
+/// the three separate passes, bit for bit, with the same count of
+/// non-finite values, for every activation, dtype, path and packed layout.
+/// `poison` puts NaN and infinities into the bias so the count is not 0.
+fn check_layer_act(path: KernelPath, p: &Problem, poison: bool) {
+    use crate::weight_file::layout::Activation::*;
+    let k = Kernels::new(path).unwrap();
+    let mut b = p.b.clone();
+    if poison {
+        for (j, v) in b.iter_mut().enumerate().step_by(7) {
+            *v = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY][j % 3];
+        }
+    }
+    let (q, s) = quantize_rows(p);
+    let h: Vec<f16> = p.w.iter().map(|&v| f16::from_f32(v)).collect();
+    let all = [
+        Weights::F32(view(&p.w, p)),
+        Weights::F16(view(&h, p)),
+        Weights::I8 {
+            q: view(&q, p),
+            scales: &s,
+        },
+    ];
+    for w in all {
+        let w = w.columns(p.col_off, p.cols).unwrap();
+        let mut layouts: Vec<Option<KernelPath>> = vec![None];
+        layouts.extend(PACK_LAYOUTS.map(Some));
+        for layout in layouts {
+            let mut buf = vec![0u8; layout.map_or(0, |l| packed::Packed::bytes(l, &w)) + 64];
+            let mut arena = packed::Arena::new(&mut buf);
+            let pk = match layout {
+                Some(l) => match packed::Packed::pack(l, &w, &mut arena).unwrap() {
+                    Some(pk) => Some(pk),
+                    None => continue,
+                },
+                None => None,
+            };
+            for act in [Identity, Relu, Elu, Tanh, Silu] {
+                let mut xq = vec![0i16; p.cols];
+                let mut words = vec![0u32; 2 * p.cols.div_ceil(4)];
+                let mut want = vec![0f32; p.rows];
+                dense_layer(k, &w, pk.as_ref(), &p.x, &b, &mut want, &mut xq, &mut words).unwrap();
+                let n_want = count_nonfinite(&want);
+                activate(k, act, &mut want);
+                let mut got = vec![0f32; p.rows];
+                let n_got = dense_layer_act(
+                    k,
+                    &w,
+                    pk.as_ref(),
+                    act,
+                    &p.x,
+                    &b,
+                    &mut got,
+                    &mut xq,
+                    &mut words,
+                )
+                .unwrap();
+                assert_eq!(n_got, n_want, "{path:?} {act:?} {layout:?} count");
+                let same = got
+                    .iter()
+                    .zip(&want)
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(same, "{path:?} {act:?} {layout:?}: {got:?} vs {want:?}");
+            }
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+    #[test]
+    fn fused_layer_activation_matches_separate_passes(p in problem(), poison in any::<bool>()) {
+        for path in KernelPath::ALL.into_iter().filter(|p| p.is_supported()) {
+            check_layer_act(path, &p, poison);
+        }
     }
 }

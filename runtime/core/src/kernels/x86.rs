@@ -709,10 +709,24 @@ unsafe fn store_rows_i8_512(
     _mm512_mask_storeu_ps(y.add(j0), m, v);
 }
 
+/// The fused epilogue of a group of row blocks just stored at
+/// `y[j0..j1]`: returns their non-finite count ([`super::count_nonfinite`])
+/// and applies `act` in place with [`activation::apply`] itself (so the
+/// results are those of the separate passes, bit for bit).
+#[inline(always)]
+unsafe fn finish_rows(act: Activation, y: *mut f32, j0: usize, j1: usize) -> u32 {
+    let seg = core::slice::from_raw_parts_mut(y.add(j0), j1 - j0);
+    let n = super::count_nonfinite(seg);
+    activation::apply(act, seg);
+    n
+}
+
 /// int8 dense layer on the packed `vpdpbusd` layout: the 15-bit codes split
 /// into high and low bytes (`hi`, `lo`: one word per 4 columns), two
 /// `vpdpbusd` per 64 weight bytes, no widening and no horizontal sums.
-/// Bit-identical to the reference.
+/// Bit-identical to the reference. Each group of row blocks, once stored,
+/// is counted for non-finite values and activated with `act`
+/// ([`finish_rows`]); returns the count.
 ///
 /// # Safety
 /// The CPU supports AVX-512 VNNI; `q` holds `rows.div_ceil(16) * 16 *
@@ -732,25 +746,30 @@ pub unsafe fn dense_i8_packed_vnni(
     x_scale: f32,
     bias: &[f32],
     y: &mut [f32],
-) {
+    act: Activation,
+) -> u32 {
     let blocks = rows.div_ceil(16);
     let groups = cols.div_ceil(4);
     let bs = groups * 64;
     let (wp, sp, cp) = (q.as_ptr(), scales.as_ptr(), row_sums.as_ptr());
     let (hp, lp, bp, yp) = (hi.as_ptr(), lo.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
+    let mut nonfinite = 0;
     let mut b = 0;
     while b + 4 <= blocks {
         let (h, l) = blocks_i8_vnni::<4>(wp.add(b * bs), bs, groups, hp, lp);
         for k in 0..4 {
             store_rows_i8_512(h[k], l[k], cp, sp, x_scale, bp, yp, (b + k) * 16, rows);
         }
+        nonfinite += finish_rows(act, yp, b * 16, ((b + 4) * 16).min(rows));
         b += 4;
     }
     while b < blocks {
         let (h, l) = blocks_i8_vnni::<1>(wp.add(b * bs), bs, groups, hp, lp);
         store_rows_i8_512(h[0], l[0], cp, sp, x_scale, bp, yp, b * 16, rows);
+        nonfinite += finish_rows(act, yp, b * 16, ((b + 1) * 16).min(rows));
         b += 1;
     }
+    nonfinite
 }
 
 // ---------- element-wise passes, vectorized per path ----------
@@ -773,30 +792,49 @@ pub unsafe fn quantize_avx512(x: &[f32], out: &mut [i16]) -> f32 {
     quantize::quantize(x, out)
 }
 
-/// [`packed::split_codes`] in AVX-512 BW, 32 codes at a time (masked
-/// loads and stores at the end; identical words).
+/// [`quantize::quantize`] and [`packed::split_codes`] in one pass for the
+/// packed VNNI kernel: the scale by [`quantize::scale`], then 16 values at
+/// a time quantized with the same operations in the same order (multiply
+/// by `1 / s_x`, clamp by `max` then `min`, whose NaN rule also matches:
+/// a NaN product becomes `-Q_MAX`; round by the magic add), offset and
+/// split into high and low bytes, written straight as code words; the
+/// 15-bit codes are never stored. Identical words and scale to the two
+/// passes (tested). Masked loads and stores at the end.
 ///
 /// # Safety
 /// The CPU supports AVX-512 F and BW; `hi` and `lo` hold
-/// `xq.len().div_ceil(4)` words.
+/// `x.len().div_ceil(4)` words.
 #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
-pub unsafe fn split_codes_avx512(xq: &[i16], hi: &mut [u32], lo: &mut [u32]) {
-    let n = xq.len();
+pub unsafe fn quantize_split_avx512(x: &[f32], hi: &mut [u32], lo: &mut [u32]) -> f32 {
+    let scale = quantize::scale(x);
+    let inv = _mm512_set1_ps(1.0 / scale);
+    let (qmin, qmax) = (
+        _mm512_set1_ps(-quantize::Q_MAX),
+        _mm512_set1_ps(quantize::Q_MAX),
+    );
+    let magic = _mm512_set1_ps(quantize::ROUND_MAGIC);
+    let magic_bits = _mm512_set1_epi32(quantize::ROUND_MAGIC.to_bits() as i32);
+    let off = _mm512_set1_epi32(packed::CODE_OFFSET);
+    let low = _mm512_set1_epi32(0xFF);
+    let n = x.len();
     let groups = n.div_ceil(packed::I8_GROUP);
-    let off = _mm512_set1_epi16(packed::CODE_OFFSET as i16);
-    let low = _mm512_set1_epi16(0xFF);
     let mut i = 0;
     while i < n {
-        let m: __mmask32 = u32::MAX >> (32 - (n - i).min(32));
-        let u = _mm512_maskz_add_epi16(m, _mm512_maskz_loadu_epi16(m, xq.as_ptr().add(i)), off);
-        let h = _mm512_castsi256_si512(_mm512_cvtepi16_epi8(_mm512_srli_epi16(u, 8)));
-        let l = _mm512_castsi256_si512(_mm512_cvtepi16_epi8(_mm512_and_si512(u, low)));
+        let m = row_mask16(i, n);
+        let v = _mm512_mul_ps(_mm512_maskz_loadu_ps(m, x.as_ptr().add(i)), inv);
+        let r = _mm512_add_ps(_mm512_min_ps(_mm512_max_ps(v, qmin), qmax), magic);
+        let code = _mm512_sub_epi32(_mm512_castps_si512(r), magic_bits);
+        // Columns past `n` get code word bytes 0, as in `split_codes`.
+        let u = _mm512_maskz_add_epi32(m, code, off);
+        let h = _mm512_castsi128_si512(_mm512_cvtepi32_epi8(_mm512_srli_epi32(u, 8)));
+        let l = _mm512_castsi128_si512(_mm512_cvtepi32_epi8(_mm512_and_si512(u, low)));
         let g = i / packed::I8_GROUP;
-        let wm: __mmask16 = (u16::MAX >> (16 - (groups - g).min(8))) as __mmask16;
+        let wm = (0xF >> (4 - (groups - g).min(4))) as __mmask16;
         _mm512_mask_storeu_epi32(hi.as_mut_ptr().add(g) as *mut i32, wm, h);
         _mm512_mask_storeu_epi32(lo.as_mut_ptr().add(g) as *mut i32, wm, l);
-        i += 32;
+        i += 16;
     }
+    scale
 }
 
 /// [`activation::apply`] compiled for AVX2 (bit-identical results).
