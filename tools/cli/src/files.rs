@@ -10,9 +10,10 @@
 //! streaming to whatever path they are given, including a device (a test
 //! writes it to `/dev/full`).
 
+use dreamflow_common::files::{self, FileError};
 use dreamflow_common::AlignedBuf;
-use std::io::{Read, Write};
-use std::path::{Path, PathBuf};
+use std::io::Write;
+use std::path::Path;
 
 /// Largest weight file read (bytes).
 pub const MAX_WEIGHTS_BYTES: u64 = 256 << 20;
@@ -30,44 +31,19 @@ pub const MAX_COMMANDS_BYTES: u64 = 1 << 30;
 /// path.
 pub fn read_capped(path: &Path, cap: u64, kind: &str) -> Result<Vec<u8>, String> {
     let name = path.display();
-    let f =
-        std::fs::File::open(path).map_err(|e| format!("{name}: cannot read the {kind}: {e}"))?;
-    let meta = f
-        .metadata()
-        .map_err(|e| format!("{name}: cannot read the {kind}: {e}"))?;
-    if !meta.is_file() {
-        return Err(format!("{name}: {kind} is not a regular file"));
-    }
-    let too_big =
-        |len: u64| format!("{name}: {kind} of {len} bytes is larger than the cap of {cap} bytes");
-    if meta.len() > cap {
-        return Err(too_big(meta.len()));
-    }
-    let mut bytes = Vec::with_capacity(meta.len() as usize);
-    f.take(cap + 1)
-        .read_to_end(&mut bytes)
-        .map_err(|e| format!("{name}: cannot read the {kind}: {e}"))?;
-    if bytes.len() as u64 > cap {
-        return Err(too_big(bytes.len() as u64));
-    }
-    Ok(bytes)
+    files::read_capped(path, cap).map_err(|e| match e {
+        FileError::NotRegular => format!("{name}: {kind} is not a regular file"),
+        FileError::TooBig { len, cap } => {
+            format!("{name}: {kind} of {len} bytes is larger than the cap of {cap} bytes")
+        }
+        FileError::Io(e) => format!("{name}: cannot read the {kind}: {e}"),
+        FileError::NoFileName => format!("{name}: cannot read the {kind}: not a file name"),
+    })
 }
 
 /// Reads a weight file ([`MAX_WEIGHTS_BYTES`]) into an aligned buffer.
 pub fn read_weights(path: &Path) -> Result<AlignedBuf, String> {
     read_capped(path, MAX_WEIGHTS_BYTES, "weight file").map(|b| AlignedBuf::new(&b))
-}
-
-/// Refuses an output path that exists and is not a regular file (a
-/// directory, a device, a FIFO, a socket).
-pub fn check_output(path: &Path) -> Result<(), String> {
-    match std::fs::metadata(path) {
-        Ok(m) if !m.is_file() => Err(format!(
-            "{}: output is not a regular file (refused)",
-            path.display()
-        )),
-        _ => Ok(()),
-    }
 }
 
 /// Writes `bytes` to `path` atomically: refused if `path` exists and is not
@@ -90,52 +66,24 @@ pub fn write_atomic_with(
     path: &Path,
     write: impl FnOnce(&Path) -> std::io::Result<()>,
 ) -> Result<(), String> {
-    check_output(path)?;
-    let tmp = temp_path(path)?;
-    let result = (|| -> std::io::Result<()> {
-        write(&tmp)?;
-        std::fs::OpenOptions::new()
-            .write(true)
-            .open(&tmp)?
-            .sync_all()?;
-        std::fs::rename(&tmp, path)?;
-        if let Some(dir) = dir_of(path) {
-            // Best effort: not every filesystem lets a directory be fsynced.
-            if let Ok(d) = std::fs::File::open(dir) {
-                let _ = d.sync_all();
-            }
-        }
-        Ok(())
-    })();
-    result.map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        format!("{}: cannot write: {e}", path.display())
-    })
+    files::write_atomic_with(path, write).map_err(|e| write_error(path, e))
 }
 
-fn dir_of(path: &Path) -> Option<&Path> {
-    match path.parent() {
-        Some(p) if p.as_os_str().is_empty() => Some(Path::new(".")),
-        other => other,
+/// The one-line wording of a refused or failed write.
+fn write_error(path: &Path, e: FileError) -> String {
+    let name = path.display();
+    match e {
+        FileError::NotRegular => format!("{name}: output is not a regular file (refused)"),
+        FileError::NoFileName => format!("{name}: not a file name"),
+        FileError::TooBig { .. } => format!("{name}: cannot write: too big"),
+        FileError::Io(e) => format!("{name}: cannot write: {e}"),
     }
-}
-
-fn temp_path(path: &Path) -> Result<PathBuf, String> {
-    let name = path
-        .file_name()
-        .ok_or_else(|| format!("{}: not a file name", path.display()))?;
-    let mut tmp = std::ffi::OsString::from(".");
-    tmp.push(name);
-    tmp.push(format!(".tmp.{}", std::process::id()));
-    Ok(match path.parent() {
-        Some(p) => p.join(tmp),
-        None => PathBuf::from(tmp),
-    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::PathBuf;
 
     fn dir(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("dreamflow-files-{name}-{}", std::process::id()));

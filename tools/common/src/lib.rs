@@ -14,6 +14,7 @@
 //!   `dreamflow demo-fixture` write and run them.
 
 mod aligned;
+pub mod files;
 pub mod fixture;
 pub mod rng;
 pub mod writer;

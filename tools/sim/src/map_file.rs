@@ -24,6 +24,7 @@
 
 use crate::episode::{limits, ConfigError, EpisodeSettings, Limit, RobotSettings};
 use crate::world::World;
+use dreamflow_common::files::{self, FileError};
 use serde::Deserialize;
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -878,26 +879,9 @@ pub const MAX_YAML_BYTES: u64 = 1 << 20;
 pub const MAX_IMAGE_BYTES: u64 = 256 << 20;
 
 /// Reads `path`: only a regular file of at most `cap` bytes, read with that
-/// bound.
+/// bound (`dreamflow_common::files`).
 fn read(path: &Path, cap: u64) -> Result<Vec<u8>, MapFileError> {
-    use std::io::Read;
-    let io = |source| MapFileError::Io {
-        path: path.into(),
-        source,
-    };
-    let f = std::fs::File::open(path).map_err(io)?;
-    let meta = f.metadata().map_err(io)?;
-    if !meta.is_file() {
-        return Err(io(std::io::Error::other("not a regular file")));
-    }
-    let mut bytes = Vec::new();
-    f.take(cap + 1).read_to_end(&mut bytes).map_err(io)?;
-    if bytes.len() as u64 > cap {
-        return Err(io(std::io::Error::other(format!(
-            "larger than the cap of {cap} bytes"
-        ))));
-    }
-    Ok(bytes)
+    files::read_capped(path, cap).map_err(|e| file_error(path, e, "not a regular file"))
 }
 
 /// Writes through `write` to a temporary file beside `path`, fsyncs it and
@@ -907,31 +891,24 @@ fn write_atomic(
     path: &Path,
     write: impl FnOnce(&Path) -> std::io::Result<()>,
 ) -> Result<(), MapFileError> {
-    let io = |source| MapFileError::Io {
+    files::write_atomic_with(path, write)
+        .map_err(|e| file_error(path, e, "output is not a regular file (refused)"))
+}
+
+/// A shared file error as this module's I/O error on `path`.
+fn file_error(path: &Path, e: FileError, not_regular: &str) -> MapFileError {
+    let source = match e {
+        FileError::Io(e) => e,
+        FileError::NotRegular => std::io::Error::other(not_regular.to_string()),
+        FileError::TooBig { cap, .. } => {
+            std::io::Error::other(format!("larger than the cap of {cap} bytes"))
+        }
+        FileError::NoFileName => std::io::Error::other("not a file name"),
+    };
+    MapFileError::Io {
         path: path.into(),
         source,
-    };
-    if std::fs::metadata(path).is_ok_and(|m| !m.is_file()) {
-        return Err(io(std::io::Error::other(
-            "output is not a regular file (refused)",
-        )));
     }
-    let mut name = std::ffi::OsString::from(".");
-    name.push(path.file_name().unwrap_or_default());
-    name.push(format!(".tmp.{}", std::process::id()));
-    let tmp = path.with_file_name(name);
-    let result = (|| -> std::io::Result<()> {
-        write(&tmp)?;
-        std::fs::OpenOptions::new()
-            .write(true)
-            .open(&tmp)?
-            .sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    result.map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        io(e)
-    })
 }
 
 /// Reads a scenario file: the YAML at `path` and the image it names.
