@@ -103,18 +103,9 @@ impl Snapshot {
             let c = h.link;
             let _ = write!(
                 line,
-                " {}: {} ok {} crc {} framing {} decode {} gaps {} dup {} reordered {} late {} resync {} io_errors {} withheld {} |",
+                " {}: {} {c} io_errors {} withheld {} |",
                 names.get(k).map_or("?", String::as_str),
                 if h.open { "open" } else { "CLOSED" },
-                c.ok,
-                c.crc_errors,
-                c.framing_errors,
-                c.decode_errors,
-                c.gaps,
-                c.duplicates,
-                c.reordered,
-                c.late,
-                c.resyncs,
                 h.io_errors,
                 h.withheld
             );

@@ -46,6 +46,26 @@ pub struct Counters {
     pub bytes: u64,
 }
 
+/// The counters as the status lines print them: `ok N crc N framing N
+/// decode N gaps N dup N reordered N late N resync N`.
+impl core::fmt::Display for Counters {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "ok {} crc {} framing {} decode {} gaps {} dup {} reordered {} late {} resync {}",
+            self.ok,
+            self.crc_errors,
+            self.framing_errors,
+            self.decode_errors,
+            self.gaps,
+            self.duplicates,
+            self.reordered,
+            self.late,
+            self.resyncs
+        )
+    }
+}
+
 impl Counters {
     /// Frames rejected for any reason.
     pub fn rejected(&self) -> u64 {

@@ -320,7 +320,7 @@ fn robot(a: &RobotArgs) -> Result<(), String> {
         if tick % (a.rate as u64).max(1) == 0 {
             let c = side.ep.counters;
             crate::say(format_args!(
-                "stub robot t {:.1} s: mode {mode:?} pos ({:+.2}, {:+.2}) yaw {:+.2} cmd ({:+.3}, {:+.3}, {:+.3}) | rx ok {} crc {} framing {} decode {} gaps {} dup {} reordered {} late {} resync {}",
+                "stub robot t {:.1} s: mode {mode:?} pos ({:+.2}, {:+.2}) yaw {:+.2} cmd ({:+.3}, {:+.3}, {:+.3}) | rx {c}",
                 tick as f64 / a.rate,
                 r.pose.x,
                 r.pose.y,
@@ -328,15 +328,6 @@ fn robot(a: &RobotArgs) -> Result<(), String> {
                 applied[0],
                 applied[1],
                 applied[2],
-                c.ok,
-                c.crc_errors,
-                c.framing_errors,
-                c.decode_errors,
-                c.gaps,
-                c.duplicates,
-                c.reordered,
-                c.late,
-                c.resyncs
             ));
         }
     }
