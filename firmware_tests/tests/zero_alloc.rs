@@ -238,11 +238,7 @@ fn drive_iterations_with_the_can_link_and_the_status_handoff_allocate_nothing() 
         }
         fn send(&mut self, _: u64, _: &StepOutput) {}
         fn health(&self, now: u64) -> Health {
-            Health {
-                open: true,
-                last_rx_ns: Some(now),
-                ..Default::default()
-            }
+            Health::open(Some(now))
         }
         fn close(&mut self) {}
     }

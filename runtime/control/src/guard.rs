@@ -199,10 +199,7 @@ impl RobotIo for RampDown {
     }
     fn send(&mut self, _now_ns: u64, _out: &StepOutput) {}
     fn health(&self, _now_ns: u64) -> Health {
-        Health {
-            open: true,
-            ..Default::default()
-        }
+        Health::open(None)
     }
     fn close(&mut self) {}
 }

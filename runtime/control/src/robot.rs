@@ -58,6 +58,16 @@ pub struct Health {
 }
 
 impl Health {
+    /// An open device without frames or failures whose last message came
+    /// at `last_rx_ns` (the in-process devices: goal, operator, stand-ins).
+    pub fn open(last_rx_ns: Option<u64>) -> Self {
+        Self {
+            open: true,
+            last_rx_ns,
+            ..Default::default()
+        }
+    }
+
     /// Age of the last accepted message at `now_ns` (s), if any.
     pub fn age_s(&self, now_ns: u64) -> Option<f64> {
         self.last_rx_ns

@@ -71,11 +71,7 @@ impl RobotIo for GoalSource {
     }
     fn send(&mut self, _now_ns: u64, _out: &StepOutput) {}
     fn health(&self, now_ns: u64) -> Health {
-        Health {
-            open: true,
-            last_rx_ns: Some(now_ns),
-            ..Default::default()
-        }
+        Health::open(Some(now_ns))
     }
     fn close(&mut self) {}
 }
@@ -120,11 +116,7 @@ impl RobotIo for OperatorLatch {
         }
     }
     fn health(&self, now_ns: u64) -> Health {
-        Health {
-            open: true,
-            last_rx_ns: Some(now_ns),
-            ..Default::default()
-        }
+        Health::open(Some(now_ns))
     }
     fn close(&mut self) {}
 }

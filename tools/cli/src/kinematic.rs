@@ -75,11 +75,7 @@ impl RobotIo for KinematicRobot {
         self.vel = cmd;
     }
     fn health(&self, _now_ns: u64) -> Health {
-        Health {
-            open: true,
-            last_rx_ns: self.last_ns,
-            ..Default::default()
-        }
+        Health::open(self.last_ns)
     }
     fn close(&mut self) {}
 }

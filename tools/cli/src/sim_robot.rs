@@ -127,11 +127,7 @@ impl RobotIo for SimRobot {
         self.apply(out.command, self.dt);
     }
     fn health(&self, _now_ns: u64) -> Health {
-        Health {
-            open: true,
-            last_rx_ns: self.last_ns,
-            ..Default::default()
-        }
+        Health::open(self.last_ns)
     }
     fn close(&mut self) {}
 }
