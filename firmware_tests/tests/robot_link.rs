@@ -357,6 +357,25 @@ enum RigSlot {
     Alone(RwLockWriteGuard<'static, ()>),
 }
 
+/// `dreamflow stub robot` on the serial `path`, sending poses to `pose`, in
+/// the rigs' scenario (maze-easy, seed 3), with `extra` arguments.
+fn stub_robot(path: &str, pose: &str, extra: &[&str]) -> Proc {
+    let mut args = vec![
+        "stub",
+        "robot",
+        "--serial",
+        path,
+        "--pose-to",
+        pose,
+        "--scenario",
+        "maze-easy",
+        "--seed",
+        "3",
+    ];
+    args.extend_from_slice(extra);
+    Proc::spawn(&args)
+}
+
 struct Rig {
     relay: Relay,
     robot_path: String,
@@ -419,18 +438,7 @@ impl Rig {
         start_map_relay(map_in, runtime_map.clone(), &relay);
         let pose_port = free_udp_port();
         let pose = format!("127.0.0.1:{pose_port}");
-        let robot = Proc::spawn(&[
-            "stub",
-            "robot",
-            "--serial",
-            &robot_path,
-            "--pose-to",
-            &pose,
-            "--scenario",
-            "maze-easy",
-            "--seed",
-            "3",
-        ]);
+        let robot = stub_robot(&robot_path, &pose, &[]);
         let goal_line = robot.wait_line("the scenario line", |l| l.starts_with("scenario"), 60);
         let goal = goal_line
             .split("goal (")
@@ -617,18 +625,7 @@ fn the_runtime_drives_the_stubs_over_a_pty_and_udp_and_every_fault_stops_it() {
         60,
         zero,
     );
-    rig.robot = Some(Proc::spawn(&[
-        "stub",
-        "robot",
-        "--serial",
-        &path,
-        "--pose-to",
-        &pose,
-        "--scenario",
-        "maze-easy",
-        "--seed",
-        "3",
-    ]));
+    rig.robot = Some(stub_robot(&path, &pose, &[]));
     let t = Instant::now();
     wait_command(
         rig.seen(),
@@ -709,22 +706,11 @@ fn e_stop_over_the_link_end_to_end() {
     let path = rig.robot_path.clone();
     let pose = format!("127.0.0.1:{}", rig.pose_port);
     rig.robot.as_mut().unwrap().kill();
-    rig.robot = Some(Proc::spawn(&[
-        "stub",
-        "robot",
-        "--serial",
+    rig.robot = Some(stub_robot(
         &path,
-        "--pose-to",
         &pose,
-        "--scenario",
-        "maze-easy",
-        "--seed",
-        "3",
-        "--estop-at",
-        "4",
-        "--estop-release-at",
-        "8",
-    ]));
+        &["--estop-at", "4", "--estop-release-at", "8"],
+    ));
     let robot = rig.robot.as_ref().unwrap();
     robot.wait_line("the button pressed", |l| l.contains("-> EStop"), 60);
     let t = Instant::now();
