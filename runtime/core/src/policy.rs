@@ -9,12 +9,14 @@
 //! packed weights in the caller's arena, [`Policy::with_arena`]). The work
 //! of a tick depends only on the configuration, never on the values; the
 //! tick and the stages run with subnormals flushed to zero
-//! ([`crate::kernels::fpmode`]) so their time does not either.
+//! ([`crate::kernels::fpmode`]) so their time does not either. On the AMX
+//! path the tick and each stage release the tiles when they end
+//! ([`kernels::TileScope`]).
 
 use crate::capacity::*;
 use crate::error::{check_len, LoadError, StageError, TensorName};
 use crate::kernels::fpmode::FlushSubnormals;
-use crate::kernels::{self, packed, Arena, KernelPath, Kernels, Packed, Weights};
+use crate::kernels::{self, packed, Arena, KernelPath, Kernels, Packed, TileScope, Weights};
 use crate::network::{Network, Scratch};
 use crate::preprocess::{condition_map, sanitize, ObsScaling};
 use crate::weight_file::layout::{ActorInput, NetworkId, TauEncoding};
@@ -272,12 +274,14 @@ impl<'w> Policy<'w> {
     /// Stage 1: conditioned map -> `z_e` (VAE encoder mean).
     pub fn encode(&mut self, map: &[f32], z_e: &mut [f32]) -> Result<(), StageError> {
         let _fp = FlushSubnormals::enter();
+        let _tiles = TileScope::enter(self.path);
         self.nets[NetworkId::LocalEncoder as usize].forward(self.path, map, z_e, &mut self.scratch)
     }
 
     /// Stage 2: flattened conditioned history (oldest first) -> `c`.
     pub fn context(&mut self, history: &[f32], c: &mut [f32]) -> Result<(), StageError> {
         let _fp = FlushSubnormals::enter();
+        let _tiles = TileScope::enter(self.path);
         self.nets[NetworkId::ContextEncoder as usize].forward(
             self.path,
             history,
@@ -291,6 +295,7 @@ impl<'w> Policy<'w> {
     /// part and the bias are computed once per call, not K times.
     pub fn predict(&mut self, c: &[f32], z_e: &[f32], z_hat: &mut [f32]) -> Result<(), StageError> {
         let _fp = FlushSubnormals::enter();
+        let _tiles = TileScope::enter(self.path);
         let cfg = &self.config;
         let (td, cd, ld) = (cfg.tau_dim, cfg.context_dim, cfg.latent_dim);
         check_len("context", c.len(), cd)?;
@@ -360,6 +365,7 @@ impl<'w> Policy<'w> {
         action: &mut [f32],
     ) -> Result<(), StageError> {
         let _fp = FlushSubnormals::enter();
+        let _tiles = TileScope::enter(self.path);
         let cfg = &self.config;
         let (cd, ld) = (cfg.context_dim, cfg.latent_dim);
         check_len("context", c.len(), cd)?;
@@ -412,6 +418,7 @@ impl<'w> Policy<'w> {
         // Subnormals flushed for the whole tick (`kernels::fpmode`): its
         // time does not depend on them; the caller's mode is restored.
         let _fp = FlushSubnormals::enter();
+        let _tiles = TileScope::enter(self.path);
         let cells = self.config.map.cells();
         let (d, hl) = (self.config.obs_dim, self.config.history_len);
         let (cd, ld) = (self.config.context_dim, self.config.latent_dim);

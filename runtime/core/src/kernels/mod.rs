@@ -18,6 +18,8 @@ pub mod portable;
 pub mod quantize;
 pub mod reference;
 
+#[cfg(target_arch = "x86_64")]
+mod amx;
 #[cfg(target_arch = "aarch64")]
 mod neon;
 #[cfg(target_arch = "x86_64")]
@@ -102,17 +104,22 @@ pub enum KernelPath {
     Avx512Vnni,
     /// aarch64 NEON (f16 weights fall back to the portable kernel).
     Neon,
+    /// x86-64 AMX-INT8 tiles for the packed int8 layers (`kernels::amx`);
+    /// everything else as `Avx512Vnni`. Needs the kernel's permission for
+    /// tile state, which detection asks for (Linux).
+    AmxInt8,
 }
 
 impl KernelPath {
     /// Every path, supported or not.
-    pub const ALL: [Self; 6] = [
+    pub const ALL: [Self; 7] = [
         Self::Reference,
         Self::Portable,
         Self::Avx2,
         Self::Avx512,
         Self::Avx512Vnni,
         Self::Neon,
+        Self::AmxInt8,
     ];
 
     /// Short name, as used on the command line and in benchmarks.
@@ -124,6 +131,7 @@ impl KernelPath {
             Self::Avx512 => "avx512",
             Self::Avx512Vnni => "avx512-vnni",
             Self::Neon => "neon",
+            Self::AmxInt8 => "amx-int8",
         }
     }
 
@@ -142,6 +150,8 @@ impl KernelPath {
             Self::Avx512 => x86::detect().avx512,
             #[cfg(target_arch = "x86_64")]
             Self::Avx512Vnni => x86::detect().avx512_vnni,
+            #[cfg(target_arch = "x86_64")]
+            Self::AmxInt8 => x86::detect().amx_int8 && amx::permitted(),
             #[cfg(target_arch = "aarch64")]
             Self::Neon => true,
             #[allow(unreachable_patterns)]
@@ -149,10 +159,17 @@ impl KernelPath {
         }
     }
 
-    /// The fastest supported path: AVX-512 VNNI, AVX-512, then AVX2 on
-    /// x86-64; NEON on aarch64; otherwise portable.
+    /// The fastest supported path: AMX-INT8, AVX-512 VNNI, AVX-512, then
+    /// AVX2 on x86-64; NEON on aarch64; otherwise portable. On a CPU with
+    /// AMX this asks Linux, once, for tile permission (`kernels::amx`).
     pub fn detect() -> Self {
-        [Self::Avx512Vnni, Self::Avx512, Self::Avx2, Self::Neon]
+        [
+            Self::AmxInt8,
+            Self::Avx512Vnni,
+            Self::Avx512,
+            Self::Avx2,
+            Self::Neon,
+        ]
             .into_iter()
             .find(|p| p.is_supported())
             .unwrap_or(Self::Portable)
@@ -179,6 +196,25 @@ impl Kernels {
     /// Which path.
     pub fn path(self) -> KernelPath {
         self.0
+    }
+}
+
+/// Releases AMX tiles at the end of the scope that first configured them
+/// (a tick, a stage); nothing on other paths. See `kernels::amx`.
+pub struct TileScope {
+    #[cfg(target_arch = "x86_64")]
+    _inner: amx::TileScope,
+}
+
+impl TileScope {
+    /// Enters the scope for `kernels`.
+    #[inline]
+    pub fn enter(kernels: Kernels) -> Self {
+        let _ = kernels;
+        Self {
+            #[cfg(target_arch = "x86_64")]
+            _inner: amx::TileScope::enter(kernels.0 == KernelPath::AmxInt8),
+        }
     }
 }
 
@@ -229,11 +265,14 @@ macro_rules! float_packed {
             // SAFETY: `Kernels` proves the path is supported; `Packed::pack`
             // sized the data for its lanes; lengths checked in `dense_packed`.
             #[cfg(target_arch = "x86_64")]
-            (KernelPath::Avx512 | KernelPath::Avx512Vnni, 16) => unsafe {
+            (KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8, 16) => unsafe {
                 x86::$k512($d, $p.shape().0, $p.shape().1, $x, $bias, $y)
             },
             #[cfg(target_arch = "x86_64")]
-            (KernelPath::Avx2 | KernelPath::Avx512 | KernelPath::Avx512Vnni, 8) => unsafe {
+            (
+                KernelPath::Avx2 | KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8,
+                8,
+            ) => unsafe {
                 x86::$k256($d, $p.shape().0, $p.shape().1, $x, $bias, $y)
             },
             _ => {
@@ -316,21 +355,44 @@ fn dense_packed_act(
             scales,
             row_sums,
         } => {
-            let groups = cols.div_ceil(packed::I8_GROUP);
+            let groups = p.groups();
             check_len("int8 scratch", xq.len().min(cols), cols)?;
             check_len("int8 code words", words.len().min(2 * groups), 2 * groups)?;
             check_len("int8 scales", scales.len().min(rows), rows)?;
             let xq = &mut xq[..cols];
             let (hi, lo) = words[..2 * groups].split_at_mut(groups);
             match (path, p.lanes()) {
-                // SAFETY: `Kernels` proves VNNI; `Packed::pack` sized `q`
-                // and `row_sums` for 16 lanes; lengths checked above.
-                // Quantizing and splitting the codes are one pass.
+                // SAFETY: `Kernels` proves AMX (permission granted) and
+                // VNNI; the layout has whole 16-group chunks; `Packed::pack`
+                // sized `q` and `row_sums` for them; the `2 * groups` words
+                // are `words[..2 * groups]`, the low ones `4 * groups`
+                // bytes after the high ones; lengths checked above.
                 #[cfg(target_arch = "x86_64")]
-                (KernelPath::Avx512Vnni, 16) => unsafe {
+                (KernelPath::AmxInt8, 16) if groups % amx::GROUPS_PER_CHUNK == 0 => unsafe {
+                    let s = x86::quantize_split_avx512(x, hi, lo);
+                    let n = amx::dense_i8_packed_amx(
+                        q,
+                        row_sums,
+                        scales,
+                        rows,
+                        groups,
+                        words.as_ptr(),
+                        s,
+                        bias,
+                        y,
+                        act,
+                    );
+                    return Ok(Some(n));
+                },
+                // SAFETY: `Kernels` proves VNNI; `Packed::pack` sized `q`
+                // and `row_sums` for 16 lanes and `groups` groups; lengths
+                // checked above. Quantizing and splitting the codes are one
+                // pass.
+                #[cfg(target_arch = "x86_64")]
+                (KernelPath::Avx512Vnni | KernelPath::AmxInt8, 16) => unsafe {
                     let s = x86::quantize_split_avx512(x, hi, lo);
                     let n = x86::dense_i8_packed_vnni(
-                        q, row_sums, scales, rows, cols, hi, lo, s, bias, y, act,
+                        q, row_sums, scales, rows, groups, hi, lo, s, bias, y, act,
                     );
                     return Ok(Some(n));
                 },
@@ -406,7 +468,9 @@ fn quantize_for(path: KernelPath, x: &[f32], xq: &mut [i16]) -> f32 {
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx2 => unsafe { x86::quantize_avx2(x, xq) },
         #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx512 | KernelPath::Avx512Vnni => unsafe { x86::quantize_avx512(x, xq) },
+        KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8 => unsafe {
+            x86::quantize_avx512(x, xq)
+        },
         _ => quantize::quantize(x, xq),
     }
 }
@@ -419,7 +483,9 @@ pub fn activate(kernels: Kernels, act: Activation, v: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx2 => unsafe { x86::activate_avx2(act, v) },
         #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx512 | KernelPath::Avx512Vnni => unsafe { x86::activate_avx512(act, v) },
+        KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8 => unsafe {
+            x86::activate_avx512(act, v)
+        },
         _ => activation::apply(act, v),
     }
 }
@@ -431,7 +497,9 @@ fn dense_f32(path: KernelPath, m: MatRef<'_, f32>, x: &[f32], b: &[f32], y: &mut
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx2 => unsafe { x86::dense_f32_avx2(m, x, b, y) },
         #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx512 | KernelPath::Avx512Vnni => unsafe { x86::dense_f32_avx512(m, x, b, y) },
+        KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8 => unsafe {
+            x86::dense_f32_avx512(m, x, b, y)
+        },
         #[cfg(target_arch = "aarch64")]
         KernelPath::Neon => unsafe { neon::dense_f32_neon(m, x, b, y) },
         _ => portable::dense_f32(m, x, b, y),
@@ -445,7 +513,9 @@ fn dense_f16(path: KernelPath, m: MatRef<'_, f16>, x: &[f32], b: &[f32], y: &mut
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx2 => unsafe { x86::dense_f16_avx2(m, x, b, y) },
         #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx512 | KernelPath::Avx512Vnni => unsafe { x86::dense_f16_avx512(m, x, b, y) },
+        KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8 => unsafe {
+            x86::dense_f16_avx512(m, x, b, y)
+        },
         _ => portable::dense_f16(m, x, b, y),
     }
 }
@@ -468,7 +538,9 @@ fn dense_i8(
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx512 => unsafe { x86::dense_i8_avx512(q, scales, xq, s, b, y) },
         #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx512Vnni => unsafe { x86::dense_i8_avx512_vnni(q, scales, xq, s, b, y) },
+        KernelPath::Avx512Vnni | KernelPath::AmxInt8 => unsafe {
+            x86::dense_i8_avx512_vnni(q, scales, xq, s, b, y)
+        },
         #[cfg(target_arch = "aarch64")]
         KernelPath::Neon => unsafe { neon::dense_i8_neon(q, scales, xq, s, b, y) },
         _ => portable::dense_i8(q, scales, xq, s, b, y),

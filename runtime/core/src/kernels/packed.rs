@@ -18,6 +18,10 @@
 //!   groups of 4 (the last zero-padded); block `b`, group `g` is 64 bytes,
 //!   lane `r` holding `W[b*16 + r][4g .. 4g + 4]`. Each row's weight sum is
 //!   stored beside it for the offset trick of [`split_codes`].
+//! - **int8 for AMX tiles** (`KernelPath::AmxInt8`): the same groups, their
+//!   count per block padded to a multiple of 16 (64 columns, zero
+//!   weights), so that 16 groups of a block are one 1 KiB tile
+//!   (`kernels::amx`).
 //!
 //! The plain twins of the packed kernels are the reference kernels on the
 //! unpacked view (the property suite compares them); the safe loops here
@@ -87,13 +91,24 @@ impl<'a> Arena<'a> {
 /// that path runs `w` from the file's row-major layout.
 pub fn lanes_for(path: KernelPath, w: &Weights<'_>) -> Option<usize> {
     match (path, w) {
-        (KernelPath::Avx512 | KernelPath::Avx512Vnni, Weights::F32(_) | Weights::F16(_)) => {
-            Some(16)
-        }
+        (
+            KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8,
+            Weights::F32(_) | Weights::F16(_),
+        ) => Some(16),
         (KernelPath::Avx2, Weights::F32(_) | Weights::F16(_)) => Some(8),
-        (KernelPath::Avx512Vnni, Weights::I8 { .. }) => Some(16),
+        (KernelPath::Avx512Vnni | KernelPath::AmxInt8, Weights::I8 { .. }) => Some(16),
         (KernelPath::Neon, Weights::F32(_)) => Some(4),
         _ => None,
+    }
+}
+
+/// Column groups of 4 an int8 layer of `cols` columns stores per block on
+/// `path`: `cols / 4` rounded up, and on AMX up to a multiple of 16.
+pub fn i8_groups(path: KernelPath, cols: usize) -> usize {
+    let groups = cols.div_ceil(I8_GROUP);
+    match path {
+        KernelPath::AmxInt8 => groups.div_ceil(16) * 16,
+        _ => groups,
     }
 }
 
@@ -104,6 +119,8 @@ pub struct Packed<'a> {
     rows: usize,
     cols: usize,
     lanes: usize,
+    /// int8: column groups stored per block ([`i8_groups`]); floats: 0.
+    groups: usize,
     data: PackedData<'a>,
 }
 
@@ -139,7 +156,7 @@ impl<'a> Packed<'a> {
             Weights::F32(_) => chunk_bytes::<f32>(padded * cols),
             Weights::F16(_) => chunk_bytes::<f16>(padded * cols),
             Weights::I8 { .. } => {
-                chunk_bytes::<i8>(padded * cols.div_ceil(I8_GROUP) * I8_GROUP)
+                chunk_bytes::<i8>(padded * i8_groups(path, cols) * I8_GROUP)
                     + chunk_bytes::<i32>(padded)
             }
         }
@@ -161,11 +178,12 @@ impl<'a> Packed<'a> {
         let needed = Self::bytes(path, w);
         let (rows, cols) = w.shape();
         let blocks = rows.div_ceil(lanes);
+        let mut groups = 0;
         let data = match *w {
             Weights::F32(m) => PackedData::F32(pack_float(m, lanes, blocks, arena).ok_or(needed)?),
             Weights::F16(m) => PackedData::F16(pack_float(m, lanes, blocks, arena).ok_or(needed)?),
             Weights::I8 { q, scales } => {
-                let groups = cols.div_ceil(I8_GROUP);
+                groups = i8_groups(path, cols);
                 let out = arena
                     .take::<i8>(blocks * lanes * groups * I8_GROUP)
                     .ok_or(needed)?;
@@ -190,6 +208,7 @@ impl<'a> Packed<'a> {
             rows,
             cols,
             lanes,
+            groups,
             data,
         }))
     }
@@ -202,6 +221,18 @@ impl<'a> Packed<'a> {
     /// Rows per block (SIMD lanes).
     pub fn lanes(&self) -> usize {
         self.lanes
+    }
+
+    /// int8: column groups of 4 stored per block (the code words the
+    /// kernel reads are twice this; [`Self::code_words`]). Floats: 0.
+    pub fn groups(&self) -> usize {
+        self.groups
+    }
+
+    /// Length of the code-word scratch an int8 layer needs (high then low
+    /// words, `2 * groups`); 0 for floats.
+    pub fn code_words(&self) -> usize {
+        2 * self.groups
     }
 
     /// Number of row blocks.
@@ -285,7 +316,7 @@ pub fn dense_i8_packed(p: &Packed<'_>, xq: &[i16], x_scale: f32, bias: &[f32], y
     let PackedData::I8 { q, scales, .. } = p.data else {
         return;
     };
-    let (lanes, groups) = (p.lanes, p.cols.div_ceil(I8_GROUP));
+    let (lanes, groups) = (p.lanes, p.groups);
     for j in 0..p.rows {
         let (b, r) = (j / lanes, j % lanes);
         let mut acc = 0i32;

@@ -65,10 +65,16 @@ fn run(path: KernelPath, w: &Weights<'_>, p: &Problem) -> Vec<f32> {
 }
 
 /// Layouts the packed kernels are checked in: 4 lanes (NEON f32), 8 lanes
-/// (AVX2 floats) and 16 lanes (AVX-512 floats, the VNNI int8 groups). Packing is plain copying,
+/// (AVX2 floats) and 16 lanes (AVX-512 floats, the VNNI int8 groups, the
+/// AMX tiles' padded groups). Packing is plain copying,
 /// so every layout is built on every CPU; a path without a kernel for it
 /// runs the safe packed loops.
-const PACK_LAYOUTS: [KernelPath; 3] = [KernelPath::Neon, KernelPath::Avx2, KernelPath::Avx512Vnni];
+const PACK_LAYOUTS: [KernelPath; 4] = [
+    KernelPath::Neon,
+    KernelPath::Avx2,
+    KernelPath::Avx512Vnni,
+    KernelPath::AmxInt8,
+];
 
 /// `w` packed in the layout of `layout` and run on `path`'s kernels, or
 /// `None` when that layout keeps `w` unpacked.
@@ -83,7 +89,7 @@ fn run_packed(
     let pk = packed::Packed::pack(layout, w, &mut arena).unwrap()?;
     let mut y = vec![f32::NAN; p.rows];
     let mut xq = vec![0i16; p.cols];
-    let mut words = vec![0u32; 2 * p.cols.div_ceil(4)];
+    let mut words = vec![0u32; pk.code_words()];
     dense_packed(
         Kernels::new(path).unwrap(),
         &pk,
@@ -154,7 +160,10 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
     };
     let slow = run(KernelPath::Reference, &w8, p);
     let all = results(path, &w8, p);
-    assert!(all.len() == 2, "int8 has one packed layout (VNNI groups)");
+    assert!(
+        all.len() == 3,
+        "int8 has two packed layouts (VNNI groups, AMX tiles)"
+    );
     for (layout, fast) in &all {
         for j in 0..p.rows {
             assert_eq!(
@@ -303,6 +312,7 @@ kernel_suite!(avx2_path, KernelPath::Avx2);
 kernel_suite!(avx512_path, KernelPath::Avx512);
 kernel_suite!(avx512_vnni_path, KernelPath::Avx512Vnni);
 kernel_suite!(neon_path, KernelPath::Neon);
+kernel_suite!(amx_int8_path, KernelPath::AmxInt8);
 
 #[test]
 fn reference_is_plain_math() {
@@ -456,7 +466,7 @@ fn check_layer_act(path: KernelPath, p: &Problem, poison: bool) {
             };
             for act in [Identity, Relu, Elu, Tanh, Silu] {
                 let mut xq = vec![0i16; p.cols];
-                let mut words = vec![0u32; 2 * p.cols.div_ceil(4)];
+                let mut words = vec![0u32; pk.map_or(0, |pk| pk.code_words())];
                 let mut want = vec![0f32; p.rows];
                 dense_layer(k, &w, pk.as_ref(), &p.x, &b, &mut want, &mut xq, &mut words).unwrap();
                 let n_want = count_nonfinite(&want);

@@ -684,7 +684,7 @@ unsafe fn blocks_i8_vnni<const NB: usize>(
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni,avx2,fma,f16c")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn store_rows_i8_512(
+pub(super) unsafe fn store_rows_i8_512(
     h: __m512i,
     l: __m512i,
     sums: *const i32,
@@ -714,7 +714,7 @@ unsafe fn store_rows_i8_512(
 /// and applies `act` in place with [`activation::apply`] itself (so the
 /// results are those of the separate passes, bit for bit).
 #[inline(always)]
-unsafe fn finish_rows(act: Activation, y: *mut f32, j0: usize, j1: usize) -> u32 {
+pub(super) unsafe fn finish_rows(act: Activation, y: *mut f32, j0: usize, j1: usize) -> u32 {
     let seg = core::slice::from_raw_parts_mut(y.add(j0), j1 - j0);
     let n = super::count_nonfinite(seg);
     activation::apply(act, seg);
@@ -730,9 +730,10 @@ unsafe fn finish_rows(act: Activation, y: *mut f32, j0: usize, j1: usize) -> u32
 ///
 /// # Safety
 /// The CPU supports AVX-512 VNNI; `q` holds `rows.div_ceil(16) * 16 *
-/// cols.div_ceil(4) * 4` bytes and `row_sums` `rows.div_ceil(16) * 16`
-/// values; `hi` and `lo` hold `cols.div_ceil(4)` words; `scales`, `bias`
-/// and `y` hold `rows` values.
+/// groups * 4` bytes (`groups` column groups of 4 per block, see
+/// `packed::i8_groups`) and `row_sums` `rows.div_ceil(16) * 16` values;
+/// `hi` and `lo` hold `groups` words; `scales`, `bias` and `y` hold `rows`
+/// values.
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni,avx2,fma,f16c")]
 #[allow(clippy::too_many_arguments)]
 pub unsafe fn dense_i8_packed_vnni(
@@ -740,7 +741,7 @@ pub unsafe fn dense_i8_packed_vnni(
     row_sums: &[i32],
     scales: &[f32],
     rows: usize,
-    cols: usize,
+    groups: usize,
     hi: &[u32],
     lo: &[u32],
     x_scale: f32,
@@ -749,7 +750,6 @@ pub unsafe fn dense_i8_packed_vnni(
     act: Activation,
 ) -> u32 {
     let blocks = rows.div_ceil(16);
-    let groups = cols.div_ceil(4);
     let bs = groups * 64;
     let (wp, sp, cp) = (q.as_ptr(), scales.as_ptr(), row_sums.as_ptr());
     let (hp, lp, bp, yp) = (hi.as_ptr(), lo.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
@@ -891,6 +891,10 @@ pub struct Features {
     pub avx512: bool,
     /// AVX-512 VNNI on top of `avx512`.
     pub avx512_vnni: bool,
+    /// AMX-TILE + AMX-INT8 on top of `avx512_vnni`, with OS support for
+    /// the tile state in XCR0 (the process still needs the kernel's
+    /// permission: `kernels::amx::permitted`).
+    pub amx_int8: bool,
 }
 
 /// Feature flags read from CPUID and XCR0 (no std needed).
@@ -906,11 +910,13 @@ pub fn detect() -> Features {
     let avx512f = l7.ebx & (1 << 16) != 0;
     let avx512bw = l7.ebx & (1 << 30) != 0;
     let vnni = l7.ecx & (1 << 11) != 0;
+    let amx = l7.edx & (1 << 24) != 0 && l7.edx & (1 << 25) != 0;
     if !osxsave {
         return Features {
             avx2: false,
             avx512: false,
             avx512_vnni: false,
+            amx_int8: false,
         };
     }
     // SAFETY: OSXSAVE is set, so XGETBV is available.
@@ -919,10 +925,13 @@ pub fn detect() -> Features {
     let os_avx512 = xcr0 & 0b1110_0110 == 0b1110_0110;
     let has_avx2 = os_avx && avx && avx2 && fma && f16c;
     let has_avx512 = has_avx2 && os_avx512 && avx512f && avx512bw;
+    // XTILECFG and XTILEDATA (bits 17, 18).
+    let os_amx = xcr0 & (0b11 << 17) == 0b11 << 17;
     Features {
         avx2: has_avx2,
         avx512: has_avx512,
         avx512_vnni: has_avx512 && vnni,
+        amx_int8: has_avx512 && vnni && os_amx && amx,
     }
 }
 
