@@ -350,6 +350,22 @@ fn dense_packed_act(
                 dense_f16_packed_avx2
             )
         }
+        PackedData::F16Mixed {
+            wide,
+            narrow,
+            wide_blocks,
+        } => match path {
+            // SAFETY: `Kernels` proves AVX-512; `Packed::pack` sized both
+            // halves for 16 lanes; lengths checked above.
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8 => unsafe {
+                x86::dense_f16_mixed_avx512(wide, narrow, wide_blocks, rows, cols, x, bias, y)
+            },
+            _ => {
+                let _ = (wide, narrow, wide_blocks);
+                packed::dense_float_packed(p, x, bias, y)
+            }
+        },
         PackedData::I8 {
             q,
             scales,

@@ -14,6 +14,15 @@
 //!   load by the broadcast `x[i]`; every column is a full vector, so odd
 //!   column counts (600, 161, 140) need no tail. Rows past the last are
 //!   zero (their results are never stored).
+//! - **f16 on AVX-512, half widened** (`F16Mixed`): the first
+//!   `blocks / 2` row blocks widened to f32 at load (exact), the rest kept
+//!   f16, both in the block layout above. The kernel runs two wide and two
+//!   f16 blocks in each pass over the columns: the f16 blocks are bound by
+//!   the conversion (`vcvtph2ps`, one 16-lane vector a cycle), the f32
+//!   blocks by L2 bandwidth, and interleaved the two limits overlap. Every
+//!   row's sum is the same sequence of FMAs on the same values as the f16
+//!   layout, so results are bit-identical to it (tested); the layer takes
+//!   1.5 times its f16 bytes.
 //! - **int8 for `vpdpbusd`** (AVX-512 VNNI, `lanes` = 16): columns in
 //!   groups of 4 (the last zero-padded); block `b`, group `g` is 64 bytes,
 //!   lane `r` holding `W[b*16 + r][4g .. 4g + 4]`. Each row's weight sum is
@@ -102,6 +111,15 @@ pub fn lanes_for(path: KernelPath, w: &Weights<'_>) -> Option<usize> {
     }
 }
 
+/// Whether f16 layers get the half-widened layout on `path` (the AVX-512
+/// paths, whose kernel interleaves the two halves).
+pub fn mixed_f16(path: KernelPath) -> bool {
+    matches!(
+        path,
+        KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8
+    )
+}
+
 /// Column groups of 4 an int8 layer of `cols` columns stores per block on
 /// `path`: `cols / 4` rounded up, and on AMX up to a multiple of 16.
 pub fn i8_groups(path: KernelPath, cols: usize) -> usize {
@@ -131,6 +149,16 @@ pub enum PackedData<'a> {
     F32(&'a [f32]),
     /// f16 blocks (widened in the kernel).
     F16(&'a [f16]),
+    /// f16 weights, the first `wide_blocks` row blocks widened to f32 at
+    /// load, the others f16 (module doc).
+    F16Mixed {
+        /// Blocks `0..wide_blocks`, as f32.
+        wide: &'a [f32],
+        /// Blocks `wide_blocks..`, as f16.
+        narrow: &'a [f16],
+        /// Number of widened blocks.
+        wide_blocks: usize,
+    },
     /// int8 blocks in groups of 4 columns, per-row scales and weight sums
     /// (`blocks * lanes` sums, zero for padding rows).
     I8 {
@@ -151,9 +179,15 @@ impl<'a> Packed<'a> {
             return 0;
         };
         let (rows, cols) = w.shape();
-        let padded = rows.div_ceil(lanes) * lanes;
+        let blocks = rows.div_ceil(lanes);
+        let padded = blocks * lanes;
         match w {
             Weights::F32(_) => chunk_bytes::<f32>(padded * cols),
+            Weights::F16(_) if mixed_f16(path) => {
+                let wide = blocks / 2;
+                chunk_bytes::<f32>(wide * lanes * cols)
+                    + chunk_bytes::<f16>((blocks - wide) * lanes * cols)
+            }
             Weights::F16(_) => chunk_bytes::<f16>(padded * cols),
             Weights::I8 { .. } => {
                 chunk_bytes::<i8>(padded * i8_groups(path, cols) * I8_GROUP)
@@ -181,6 +215,28 @@ impl<'a> Packed<'a> {
         let mut groups = 0;
         let data = match *w {
             Weights::F32(m) => PackedData::F32(pack_float(m, lanes, blocks, arena).ok_or(needed)?),
+            Weights::F16(m) if mixed_f16(path) => {
+                let wide_blocks = blocks / 2;
+                let split = (wide_blocks * lanes).min(rows);
+                let wide = arena.take::<f32>(wide_blocks * lanes * cols).ok_or(needed)?;
+                for j in 0..split {
+                    let (b, r) = (j / lanes, j % lanes);
+                    for (i, &v) in m.row(j).iter().enumerate() {
+                        wide[(b * cols + i) * lanes + r] = widen_f16(v);
+                    }
+                }
+                let rest = MatRef {
+                    data: m.data.get(split * m.stride..).unwrap_or(&[]),
+                    rows: rows - split,
+                    ..m
+                };
+                let narrow = pack_float(rest, lanes, blocks - wide_blocks, arena).ok_or(needed)?;
+                PackedData::F16Mixed {
+                    wide,
+                    narrow,
+                    wide_blocks,
+                }
+            }
             Weights::F16(m) => PackedData::F16(pack_float(m, lanes, blocks, arena).ok_or(needed)?),
             Weights::I8 { q, scales } => {
                 groups = i8_groups(path, cols);
@@ -302,6 +358,14 @@ pub fn dense_float_packed(p: &Packed<'_>, x: &[f32], bias: &[f32], y: &mut [f32]
             let w = match p.data {
                 PackedData::F32(d) => d[base + i * lanes],
                 PackedData::F16(d) => widen_f16(d[base + i * lanes]),
+                PackedData::F16Mixed {
+                    wide,
+                    narrow,
+                    wide_blocks,
+                } => match b.checked_sub(wide_blocks) {
+                    None => wide[base + i * lanes],
+                    Some(nb) => widen_f16(narrow[nb * cols * lanes + r + i * lanes]),
+                },
                 PackedData::I8 { .. } => 0.0,
             };
             acc += w * xi;

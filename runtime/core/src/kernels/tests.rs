@@ -142,13 +142,27 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
     let h: Vec<f16> = p.w.iter().map(|&v| f16::from_f32(v)).collect();
     let w16 = Weights::F16(view(&h, p).columns(p.col_off, p.cols).unwrap());
     let slow = run(KernelPath::Reference, &w16, p);
-    for (layout, fast) in results(path, &w16, p) {
+    let r16 = results(path, &w16, p);
+    for (layout, fast) in &r16 {
         for j in 0..p.rows {
             let abs_dot: f32 = (0..p.cols).map(|i| (w16.get(j, i) * p.x[i]).abs()).sum();
             let tol = float_tolerance(p.cols, abs_dot, p.b[j]);
             assert!(
                 (fast[j] - slow[j]).abs() <= tol,
                 "{path:?} f16 ({layout}) row {j}"
+            );
+        }
+    }
+    // The half-widened AVX-512 layout forms every row's sum with the same
+    // FMAs as the 8-lane f16 layout: bit-identical where SIMD runs both.
+    if packed::mixed_f16(path) {
+        let get = |name: &str| r16.iter().find(|(l, _)| *l == name).map(|(_, y)| y);
+        let (narrow, mixed) = (get("avx2").unwrap(), get("avx512-vnni").unwrap());
+        for j in 0..p.rows {
+            assert_eq!(
+                narrow[j].to_bits(),
+                mixed[j].to_bits(),
+                "{path:?} f16 half-widened vs f16 layout, row {j}"
             );
         }
     }

@@ -652,6 +652,99 @@ dense_float_packed!(
     store_rows_ps512
 );
 
+/// Two widened (f32) and two f16 blocks of 16 rows in one pass over the
+/// columns (`kernels::packed`, `F16Mixed`): each block's sum is the
+/// sequence `blocks_f16_avx512` forms (even and odd columns, then their
+/// sum), so results are bit-identical to the f16 layout.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+unsafe fn blocks_mixed_avx512(
+    wide: *const f32,
+    narrow: *const f16,
+    bs: usize,
+    cols: usize,
+    xp: *const f32,
+) -> [__m512; 4] {
+    let mut a = [zero_ps512(); 4];
+    let mut c = [zero_ps512(); 4];
+    let mut i = 0;
+    while i + 2 <= cols {
+        let x0 = set1_ps512(*xp.add(i));
+        let x1 = set1_ps512(*xp.add(i + 1));
+        for k in 0..2 {
+            let r = wide.add(k * bs + i * 16);
+            a[k] = fma_ps512(ld_f32x16(r), x0, a[k]);
+            c[k] = fma_ps512(ld_f32x16(r.add(16)), x1, c[k]);
+            let h = narrow.add(k * bs + i * 16);
+            a[2 + k] = fma_ps512(ld_f16x16(h), x0, a[2 + k]);
+            c[2 + k] = fma_ps512(ld_f16x16(h.add(16)), x1, c[2 + k]);
+        }
+        i += 2;
+    }
+    if i < cols {
+        let x0 = set1_ps512(*xp.add(i));
+        for k in 0..2 {
+            a[k] = fma_ps512(ld_f32x16(wide.add(k * bs + i * 16)), x0, a[k]);
+            a[2 + k] = fma_ps512(ld_f16x16(narrow.add(k * bs + i * 16)), x0, a[2 + k]);
+        }
+    }
+    for k in 0..4 {
+        a[k] = add_ps512(a[k], c[k]);
+    }
+    a
+}
+
+/// f16 dense layer on the half-widened layout (`kernels::packed`,
+/// `F16Mixed`): two wide and two f16 blocks at a time, then the blocks
+/// left one at a time with the f32 and f16 packed block loops.
+///
+/// # Safety
+/// The CPU supports AVX-512 F and BW; `wide` holds `wide_blocks * 16 *
+/// cols` values and `narrow` `(rows.div_ceil(16) - wide_blocks) * 16 *
+/// cols`; `x` holds `cols`, `bias` and `y` hold `rows` values.
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn dense_f16_mixed_avx512(
+    wide: &[f32],
+    narrow: &[f16],
+    wide_blocks: usize,
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+) {
+    let narrow_blocks = rows.div_ceil(16) - wide_blocks;
+    let bs = cols * 16;
+    let (wp, np, xp, bp, yp) = (
+        wide.as_ptr(),
+        narrow.as_ptr(),
+        x.as_ptr(),
+        bias.as_ptr(),
+        y.as_mut_ptr(),
+    );
+    let (mut w, mut n) = (0, 0);
+    while w + 2 <= wide_blocks && n + 2 <= narrow_blocks {
+        let acc = blocks_mixed_avx512(wp.add(w * bs), np.add(n * bs), bs, cols, xp);
+        for (k, v) in acc.into_iter().enumerate() {
+            let block = if k < 2 { w + k } else { wide_blocks + n + k - 2 };
+            store_rows_ps512(v, bp, yp, block * 16, rows);
+        }
+        w += 2;
+        n += 2;
+    }
+    while w < wide_blocks {
+        let [v] = blocks_f32_avx512::<1>(wp.add(w * bs), bs, cols, xp);
+        store_rows_ps512(v, bp, yp, w * 16, rows);
+        w += 1;
+    }
+    while n < narrow_blocks {
+        let [v] = blocks_f16_avx512::<1>(np.add(n * bs), bs, cols, xp);
+        store_rows_ps512(v, bp, yp, (wide_blocks + n) * 16, rows);
+        n += 1;
+    }
+}
+
 /// `NB` blocks of 16 rows: `(hi, lo)` sums of `vpdpbusd` over the column
 /// groups (see `kernels::packed::split_codes`).
 #[inline]
