@@ -55,6 +55,7 @@ req=""
 grep -qw avx2 <<<"$flags" && grep -qw fma <<<"$flags" && grep -qw f16c <<<"$flags" && req="avx2"
 grep -qw avx512f <<<"$flags" && grep -qw avx512bw <<<"$flags" && req="$req,avx512"
 grep -qw avx512_vnni <<<"$flags" && grep -qw avx512bw <<<"$flags" && req="$req,avx512-vnni"
+grep -qw amx_int8 <<<"$flags" && grep -qw amx_tile <<<"$flags" && grep -qw avx512_vnni <<<"$flags" && req="$req,amx-int8"
 echo "required x86-64 kernel paths: ${req:-none}"
 
 step "tests (x86-64)"

@@ -33,8 +33,8 @@
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
-use crate::weight_file::layout::Activation;
 use super::x86::{finish_rows, store_rows_i8_512};
+use crate::weight_file::layout::Activation;
 use core::arch::asm;
 use core::arch::x86_64::*;
 use core::sync::atomic::{AtomicU8, Ordering};
@@ -249,7 +249,7 @@ pub unsafe fn dense_i8_packed_amx(
     let issue = |i: usize| {
         let b = 2 * i;
         let (w0, pair) = (wp.add(b * bs), b + 1 < blocks);
-        if i % 2 == 0 {
+        if i.is_multiple_of(2) {
             issue_pair!("tmm0", "tmm3", w0, bs, ap, stride, chunks, pair);
         } else {
             issue_pair!("tmm5", "tmm6", w0, bs, ap, stride, chunks, pair);
@@ -261,7 +261,7 @@ pub unsafe fn dense_i8_packed_amx(
         if i + 1 < pairs {
             issue(i + 1);
         }
-        if i % 2 == 0 {
+        if i.is_multiple_of(2) {
             store_pair!("tmm0", "tmm3", out);
         } else {
             store_pair!("tmm5", "tmm6", out);

@@ -170,9 +170,9 @@ impl KernelPath {
             Self::Avx2,
             Self::Neon,
         ]
-            .into_iter()
-            .find(|p| p.is_supported())
-            .unwrap_or(Self::Portable)
+        .into_iter()
+        .find(|p| p.is_supported())
+        .unwrap_or(Self::Portable)
     }
 }
 
@@ -270,11 +270,12 @@ macro_rules! float_packed {
             },
             #[cfg(target_arch = "x86_64")]
             (
-                KernelPath::Avx2 | KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8,
+                KernelPath::Avx2
+                | KernelPath::Avx512
+                | KernelPath::Avx512Vnni
+                | KernelPath::AmxInt8,
                 8,
-            ) => unsafe {
-                x86::$k256($d, $p.shape().0, $p.shape().1, $x, $bias, $y)
-            },
+            ) => unsafe { x86::$k256($d, $p.shape().0, $p.shape().1, $x, $bias, $y) },
             _ => {
                 let _ = $d;
                 packed::dense_float_packed($p, $x, $bias, $y)
@@ -384,7 +385,7 @@ fn dense_packed_act(
                 // are `words[..2 * groups]`, the low ones `4 * groups`
                 // bytes after the high ones; lengths checked above.
                 #[cfg(target_arch = "x86_64")]
-                (KernelPath::AmxInt8, 16) if groups % amx::GROUPS_PER_CHUNK == 0 => unsafe {
+                (KernelPath::AmxInt8, 16) if groups.is_multiple_of(amx::GROUPS_PER_CHUNK) => unsafe {
                     let s = x86::quantize_split_avx512(x, hi, lo);
                     let n = amx::dense_i8_packed_amx(
                         q,

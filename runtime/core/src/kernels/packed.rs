@@ -218,7 +218,9 @@ impl<'a> Packed<'a> {
             Weights::F16(m) if mixed_f16(path) => {
                 let wide_blocks = blocks / 2;
                 let split = (wide_blocks * lanes).min(rows);
-                let wide = arena.take::<f32>(wide_blocks * lanes * cols).ok_or(needed)?;
+                let wide = arena
+                    .take::<f32>(wide_blocks * lanes * cols)
+                    .ok_or(needed)?;
                 for j in 0..split {
                     let (b, r) = (j / lanes, j % lanes);
                     for (i, &v) in m.row(j).iter().enumerate() {

@@ -727,7 +727,11 @@ pub unsafe fn dense_f16_mixed_avx512(
     while w + 2 <= wide_blocks && n + 2 <= narrow_blocks {
         let acc = blocks_mixed_avx512(wp.add(w * bs), np.add(n * bs), bs, cols, xp);
         for (k, v) in acc.into_iter().enumerate() {
-            let block = if k < 2 { w + k } else { wide_blocks + n + k - 2 };
+            let block = if k < 2 {
+                w + k
+            } else {
+                wide_blocks + n + k - 2
+            };
             store_rows_ps512(v, bp, yp, block * 16, rows);
         }
         w += 2;
