@@ -236,6 +236,8 @@ impl<'w> Policy<'w> {
                 .map_err(|_| too_small(found))?;
         }
         self.tau_table = Some(table);
+        // The loading thread takes AMX's first-use fault here, not in a tick.
+        TileScope::prepare_thread(self.path);
         Ok(())
     }
 

@@ -25,8 +25,9 @@
 //!   later). [`permitted`] asks once, at detection (model load), never on
 //!   the tick. The first tile instruction of each thread then takes one
 //!   fault in which the kernel enlarges that thread's register save area
-//!   (about 8 KiB); the control loop's warm-up ticks take it before the
-//!   loop runs. Elsewhere than Linux the path is not offered.
+//!   (about 8 KiB): `Policy::pack` touches the tiles ([`touch_tiles`]) so
+//!   the loading thread takes it at load; a tick on another thread takes
+//!   it on its first tick. Elsewhere than Linux the path is not offered.
 //!
 //! Stable Rust has no AMX intrinsics; the tile instructions are inline
 //! assembly on the named tile registers, which the compiler never uses.
@@ -147,6 +148,17 @@ impl TileScope {
         let release = amx && unsafe { current_config().0[0] == 0 };
         Self { release }
     }
+}
+
+/// Configures and releases the tiles once on the calling thread, so that
+/// thread takes the first-use fault (the kernel enlarging its register save
+/// area) here, at load, and not in its first tick.
+///
+/// # Safety
+/// AMX is [`permitted`].
+pub unsafe fn touch_tiles() {
+    ensure_config();
+    asm!("tilerelease", options(nostack, nomem));
 }
 
 impl Drop for TileScope {

@@ -216,6 +216,18 @@ impl TileScope {
             _inner: amx::TileScope::enter(kernels.0 == KernelPath::AmxInt8),
         }
     }
+
+    /// On the AMX path, configures and releases the tiles once, so the
+    /// calling thread takes the kernel's one-time first-use fault now (at
+    /// load) rather than in a tick; nothing on other paths.
+    pub fn prepare_thread(kernels: Kernels) {
+        #[cfg(target_arch = "x86_64")]
+        if kernels.0 == KernelPath::AmxInt8 {
+            // SAFETY: `Kernels` proves the AMX path supported (permitted).
+            unsafe { amx::touch_tiles() };
+        }
+        let _ = kernels;
+    }
 }
 
 /// `y = W x + bias` with the given kernels. int8 weights quantize `x` into
