@@ -28,10 +28,20 @@ fn best(reps: usize, mut run: impl FnMut() -> f64) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// One cache line of floats: the probe's buffer is 64-byte aligned like
+/// the packed weights, so no load splits a line.
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct Line([f32; 16]);
+
 /// Read bandwidth of a `kib`-KiB buffer read again and again (pick a size
-/// well inside L2 and above L1), in bytes per second.
+/// well inside L2 and above L1), in bytes per second. The buffer is 64-byte
+/// aligned (an unaligned one splits every AVX-512 load across two lines and
+/// measured about 30% less here).
 pub fn read_bandwidth(kib: usize) -> Probe {
-    let buf = vec![1.0f32; kib * 1024 / 4];
+    let lines = vec![Line([1.0; 16]); kib * 1024 / 64];
+    // SAFETY: `Line` is 16 f32 with no padding (repr(C), size 64).
+    let buf: &[f32] = unsafe { std::slice::from_raw_parts(lines.as_ptr().cast(), lines.len() * 16) };
     let passes = (256 * 1024 * 1024 / (kib * 1024)).max(1);
     let (sum, how) = widest_sum();
     let rate = best(5, || {
