@@ -34,7 +34,7 @@
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
-use super::x86::{finish_rows, store_rows_i8_512};
+use super::x86::finish_block_i8_512;
 use crate::weight_file::layout::Activation;
 use core::arch::asm;
 use core::arch::x86_64::*;
@@ -223,8 +223,8 @@ macro_rules! store_pair {
 /// int8 dense layer on the AMX layout (module doc), software-pipelined:
 /// the tile work of the next pair of row blocks is issued (into the other
 /// pair of accumulators) before the current pair is stored and finished
-/// with the `vpdpbusd` kernel's epilogue ([`store_rows_i8_512`],
-/// [`finish_rows`]), so the activation's arithmetic overlaps the tile
+/// with the `vpdpbusd` kernel's epilogue ([`finish_block_i8_512`]), so
+/// the activation's arithmetic overlaps the tile
 /// unit. `codes` points at the high words, the low words `4 * groups`
 /// bytes after them; returns the non-finite count.
 ///
@@ -283,9 +283,9 @@ pub unsafe fn dense_i8_packed_amx(
         for k in 0..n {
             let h = _mm512_loadu_si512(out.add(32 * k) as *const __m512i);
             let l = _mm512_loadu_si512(out.add(32 * k + 16) as *const __m512i);
-            store_rows_i8_512(h, l, cp, sp, x_scale, bp, yp, (b + k) * 16, rows);
+            nonfinite +=
+                finish_block_i8_512(h, l, cp, sp, x_scale, bp, yp, (b + k) * 16, rows, act);
         }
-        nonfinite += finish_rows(act, yp, b * 16, ((b + n) * 16).min(rows));
     }
     nonfinite
 }

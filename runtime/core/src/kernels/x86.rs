@@ -774,14 +774,19 @@ unsafe fn blocks_i8_vnni<const NB: usize>(
     (h, l)
 }
 
-/// `256 * hi + lo - 16384 * row_sum` (wrapping; exact, see
-/// `kernels::packed::split_codes`), requantized like
-/// [`requantize`] lane by lane (same operations, same order), stored for
-/// the block's valid rows.
+/// The fused epilogue of one block of 16 rows, in registers: `256 * hi +
+/// lo - 16384 * row_sum` (wrapping; exact, see
+/// `kernels::packed::split_codes`), requantized like [`requantize`] lane
+/// by lane (same operations, same order); the valid rows' non-finite
+/// values counted (the test of `preprocess::finite_bits`), then `act`
+/// applied with [`activation::apply`] itself on the 16 lanes, and the
+/// valid rows stored. Results and count are those of storing, then
+/// [`super::count_nonfinite`], then [`super::activate`], bit for bit
+/// (tested); `y` is written once.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni,avx2,fma,f16c")]
 #[allow(clippy::too_many_arguments)]
-pub(super) unsafe fn store_rows_i8_512(
+pub(super) unsafe fn finish_block_i8_512(
     h: __m512i,
     l: __m512i,
     sums: *const i32,
@@ -791,7 +796,8 @@ pub(super) unsafe fn store_rows_i8_512(
     y: *mut f32,
     j0: usize,
     rows: usize,
-) {
+    act: Activation,
+) -> u32 {
     let m = row_mask16(j0, rows);
     let off = _mm512_slli_epi32(_mm512_loadu_si512(sums.add(j0) as *const __m512i), 14);
     let acc = _mm512_sub_epi32(_mm512_add_epi32(_mm512_slli_epi32(h, 8), l), off);
@@ -803,27 +809,20 @@ pub(super) unsafe fn store_rows_i8_512(
         _mm512_mul_ps(_mm512_cvtepi32_ps(acc), s),
         _mm512_maskz_loadu_ps(m, b.add(j0)),
     );
-    _mm512_mask_storeu_ps(y.add(j0), m, v);
-}
-
-/// The fused epilogue of a group of row blocks just stored at
-/// `y[j0..j1]`: returns their non-finite count ([`super::count_nonfinite`])
-/// and applies `act` in place with [`activation::apply`] itself (so the
-/// results are those of the separate passes, bit for bit).
-#[inline(always)]
-pub(super) unsafe fn finish_rows(act: Activation, y: *mut f32, j0: usize, j1: usize) -> u32 {
-    let seg = core::slice::from_raw_parts_mut(y.add(j0), j1 - j0);
-    let n = super::count_nonfinite(seg);
-    activation::apply(act, seg);
-    n
+    let magnitude = _mm512_and_si512(_mm512_castps_si512(v), _mm512_set1_epi32(0x7FFF_FFFF));
+    let bad = _mm512_mask_cmpge_epu32_mask(m, magnitude, _mm512_set1_epi32(0x7F80_0000));
+    let mut lanes: [f32; 16] = core::mem::transmute(v);
+    activation::apply(act, &mut lanes);
+    _mm512_mask_storeu_ps(y.add(j0), m, _mm512_loadu_ps(lanes.as_ptr()));
+    bad.count_ones()
 }
 
 /// int8 dense layer on the packed `vpdpbusd` layout: the 15-bit codes split
 /// into high and low bytes (`hi`, `lo`: one word per 4 columns), two
 /// `vpdpbusd` per 64 weight bytes, no widening and no horizontal sums.
-/// Bit-identical to the reference. Each group of row blocks, once stored,
-/// is counted for non-finite values and activated with `act`
-/// ([`finish_rows`]); returns the count.
+/// Bit-identical to the reference. Each block's epilogue counts its
+/// non-finite values and applies `act` in registers
+/// ([`finish_block_i8_512`]); returns the count.
 ///
 /// # Safety
 /// The CPU supports AVX-512 VNNI; `q` holds `rows.div_ceil(16) * 16 *
@@ -855,15 +854,14 @@ pub unsafe fn dense_i8_packed_vnni(
     while b + 4 <= blocks {
         let (h, l) = blocks_i8_vnni::<4>(wp.add(b * bs), bs, groups, hp, lp);
         for k in 0..4 {
-            store_rows_i8_512(h[k], l[k], cp, sp, x_scale, bp, yp, (b + k) * 16, rows);
+            nonfinite +=
+                finish_block_i8_512(h[k], l[k], cp, sp, x_scale, bp, yp, (b + k) * 16, rows, act);
         }
-        nonfinite += finish_rows(act, yp, b * 16, ((b + 4) * 16).min(rows));
         b += 4;
     }
     while b < blocks {
         let (h, l) = blocks_i8_vnni::<1>(wp.add(b * bs), bs, groups, hp, lp);
-        store_rows_i8_512(h[0], l[0], cp, sp, x_scale, bp, yp, b * 16, rows);
-        nonfinite += finish_rows(act, yp, b * 16, ((b + 1) * 16).min(rows));
+        nonfinite += finish_block_i8_512(h[0], l[0], cp, sp, x_scale, bp, yp, b * 16, rows, act);
         b += 1;
     }
     nonfinite
