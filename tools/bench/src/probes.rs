@@ -41,7 +41,8 @@ struct Line([f32; 16]);
 pub fn read_bandwidth(kib: usize) -> Probe {
     let lines = vec![Line([1.0; 16]); kib * 1024 / 64];
     // SAFETY: `Line` is 16 f32 with no padding (repr(C), size 64).
-    let buf: &[f32] = unsafe { std::slice::from_raw_parts(lines.as_ptr().cast(), lines.len() * 16) };
+    let buf: &[f32] =
+        unsafe { std::slice::from_raw_parts(lines.as_ptr().cast(), lines.len() * 16) };
     let passes = (256 * 1024 * 1024 / (kib * 1024)).max(1);
     let (sum, how) = widest_sum();
     let rate = best(5, || {
