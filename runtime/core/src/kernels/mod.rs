@@ -102,7 +102,9 @@ pub enum KernelPath {
     /// x86-64 AVX-512 F + BW + VNNI (packed int8 layers use `vpdpbusd`,
     /// unpacked ones `vpdpwssd`; f32 and f16 layers are those of `Avx512`).
     Avx512Vnni,
-    /// aarch64 NEON (f16 weights fall back to the portable kernel).
+    /// aarch64 NEON: packed f32, f16 and (with the dot-product
+    /// instructions, `sdot`) int8 layers; on the file's layout f16 weights
+    /// fall back to the portable kernel (`kernels::neon`).
     Neon,
     /// x86-64 AMX-INT8 tiles for the packed int8 layers (`kernels::amx`);
     /// everything else as `Avx512Vnni`. Needs the kernel's permission for
@@ -351,6 +353,11 @@ fn dense_packed_act(
                 dense_f32_packed_avx2
             )
         }
+        // SAFETY: as above, for 8 lanes of f16.
+        #[cfg(target_arch = "aarch64")]
+        PackedData::F16(d) if p.lanes() == 8 => unsafe {
+            neon::dense_f16_packed_neon(d, rows, cols, x, bias, y)
+        },
         PackedData::F16(d) => {
             float_packed!(
                 path,
@@ -424,6 +431,15 @@ fn dense_packed_act(
                         q, row_sums, scales, rows, groups, hi, lo, s, bias, y, act,
                     );
                     return Ok(Some(n));
+                },
+                // SAFETY: `neon::dotprod` proves `sdot`; `Packed::pack`
+                // sized `q` for 16 lanes and `groups` groups; lengths
+                // checked above.
+                #[cfg(target_arch = "aarch64")]
+                (_, 16) if neon::dotprod() => unsafe {
+                    let s = quantize::quantize(x, xq);
+                    neon::split_codes_sdot(xq, hi, lo);
+                    neon::dense_i8_packed_sdot(q, scales, rows, groups, hi, lo, s, bias, y);
                 },
                 _ => {
                     let _ = (q, row_sums, hi, lo);

@@ -1,15 +1,23 @@
 //! aarch64 NEON kernels (the Jetson's path; NEON is part of the aarch64
-//! baseline, so no detection is needed). f32 and int8 have NEON kernels
-//! (f32 also on the packed 4-lane layout of `kernels::packed`); f16 weights
-//! use the portable kernel here. Same bounds contract and the
-//! same shape as `x86.rs`: four rows at a time with fixed registers, then
-//! one row at a time; column tails in scalar code.
+//! baseline, so no detection is needed for it). On the file's row layout:
+//! f32 and int8 kernels here (four rows at a time with fixed registers,
+//! then one row at a time; column tails in scalar code, the shape of
+//! `x86.rs`); f16 weights there use the portable kernel. On the packed
+//! layouts of `kernels::packed`: f32 in 4 lanes and f16 in 8 lanes (one
+//! 16-byte load widened by `fcvtl`/`fcvtl2` into two f32 vectors), both by
+//! the same generic kernel, so an f16 row's sum is the same FMA sequence as
+//! its widened f32 copy's; int8 in the 16-lane `vpdpbusd` groups with
+//! `sdot` on signed base-128 digits of the codes, exact, where the CPU has
+//! the dot-product instructions ([`dotprod`]; without them int8 layers stay
+//! on the file layout and [`dense_i8_neon`]).
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
 use super::matrix::MatRef;
 use super::numeric::requantize;
 use core::arch::aarch64::*;
+use core::sync::atomic::{AtomicU8, Ordering};
+use half::f16;
 
 #[inline(always)]
 unsafe fn dot_tail_f32(r: *const f32, x: *const f32, from: usize, to: usize) -> f32 {
@@ -168,48 +176,140 @@ pub unsafe fn dense_i8_neon(
     }
 }
 
-/// `NB` blocks of 4 rows of the packed f32 layout (`kernels::packed`,
-/// 4 lanes): two accumulators per block (even and odd columns), the input
-/// broadcast by `vfmaq_n_f32`, no column tail.
+/// One column of a packed float block as f32 vectors of 4 rows each.
+/// `V` = 1: the 4-lane f32 layout (one load); `V` = 2: the 8-lane f16
+/// layout (one 16-byte load, widened by `fcvtl` and `fcvtl2`).
+trait LoadBlock<const V: usize> {
+    /// Stored weight type.
+    type Elem;
+    /// The `4 * V` weights at `p`, as f32.
+    unsafe fn load(p: *const Self::Elem) -> [float32x4_t; V];
+}
+
+/// Loads of the 4-lane f32 layout.
+struct F32x4;
+
+impl LoadBlock<1> for F32x4 {
+    type Elem = f32;
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> [float32x4_t; 1] {
+        [vld1q_f32(p)]
+    }
+}
+
+/// Loads of the 8-lane f16 layout.
+struct F16x8;
+
+impl LoadBlock<2> for F16x8 {
+    type Elem = f16;
+    /// `fcvtl`/`fcvtl2` (f16 -> f32, exact for every value, subnormals and
+    /// NaN payloads included; conversions ignore FPCR.FZ16, and a widened
+    /// f16 is never an f32 subnormal, so FPCR.FZ does not touch it either).
+    /// Inline assembly: the f16 vector intrinsics postdate the MSRV.
+    #[inline(always)]
+    unsafe fn load(p: *const f16) -> [float32x4_t; 2] {
+        let h = vld1q_u16(p.cast::<u16>());
+        let (lo, hi): (float32x4_t, float32x4_t);
+        core::arch::asm!(
+            "fcvtl {lo:v}.4s, {h:v}.4h",
+            "fcvtl2 {hi:v}.4s, {h:v}.8h",
+            h = in(vreg) h,
+            lo = out(vreg) lo,
+            hi = out(vreg) hi,
+            options(pure, nomem, nostack, preserves_flags)
+        );
+        [lo, hi]
+    }
+}
+
+/// `NB` blocks of `4 * V` rows of a packed float layout (`kernels::packed`):
+/// two accumulators per 4 rows (even and odd columns), the input broadcast
+/// by `vfmaq_n_f32`, no column tail. Every row's sum is the same sequence
+/// of FMAs for both layouts, so an f16 layer gives bit for bit the result
+/// of its widened f32 copy.
 #[inline(always)]
-#[allow(clippy::needless_range_loop)] // three arrays in lockstep
-unsafe fn blocks_f32<const NB: usize>(
-    base: *const f32,
+#[allow(clippy::needless_range_loop)] // arrays in lockstep
+unsafe fn float_blocks<L: LoadBlock<V>, const NB: usize, const V: usize>(
+    base: *const L::Elem,
     bs: usize,
     cols: usize,
     xp: *const f32,
-) -> [float32x4_t; NB] {
-    let mut a = [vdupq_n_f32(0.0); NB];
-    let mut c = [vdupq_n_f32(0.0); NB];
+) -> [[float32x4_t; V]; NB] {
+    let lanes = 4 * V;
+    let mut a = [[vdupq_n_f32(0.0); V]; NB];
+    let mut c = [[vdupq_n_f32(0.0); V]; NB];
     let mut i = 0;
     while i + 2 <= cols {
         let (x0, x1) = (*xp.add(i), *xp.add(i + 1));
         for k in 0..NB {
-            let r = base.add(k * bs + i * 4);
-            a[k] = vfmaq_n_f32(a[k], vld1q_f32(r), x0);
-            c[k] = vfmaq_n_f32(c[k], vld1q_f32(r.add(4)), x1);
+            let r = base.add(k * bs + i * lanes);
+            let (w0, w1) = (L::load(r), L::load(r.add(lanes)));
+            for v in 0..V {
+                a[k][v] = vfmaq_n_f32(a[k][v], w0[v], x0);
+                c[k][v] = vfmaq_n_f32(c[k][v], w1[v], x1);
+            }
         }
         i += 2;
     }
     if i < cols {
         let x0 = *xp.add(i);
         for k in 0..NB {
-            a[k] = vfmaq_n_f32(a[k], vld1q_f32(base.add(k * bs + i * 4)), x0);
+            let w0 = L::load(base.add(k * bs + i * lanes));
+            for v in 0..V {
+                a[k][v] = vfmaq_n_f32(a[k][v], w0[v], x0);
+            }
         }
     }
     for k in 0..NB {
-        a[k] = vaddq_f32(a[k], c[k]);
+        for v in 0..V {
+            a[k][v] = vaddq_f32(a[k][v], c[k][v]);
+        }
     }
     a
 }
 
-/// `y[j0..] = acc + bias[j0..]` for the block's valid rows (at most 4).
+/// `y[j0..] = acc + bias[j0..]` for the valid rows of 4 (none when `j0 >=
+/// rows`).
 #[inline(always)]
 unsafe fn store_rows_f32(acc: float32x4_t, b: *const f32, y: *mut f32, j0: usize, rows: usize) {
     let mut v = [0f32; 4];
     vst1q_f32(v.as_mut_ptr(), acc);
-    for (r, &s) in v.iter().enumerate().take((rows - j0).min(4)) {
+    for (r, &s) in v.iter().enumerate().take(rows.saturating_sub(j0).min(4)) {
         *y.add(j0 + r) = s + *b.add(j0 + r);
+    }
+}
+
+/// A packed float layer of `4 * V` lanes: `NB` blocks at a time, then one.
+#[inline(always)]
+unsafe fn dense_float_packed<L: LoadBlock<V>, const NB: usize, const V: usize>(
+    wp: *const L::Elem,
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+) {
+    let lanes = 4 * V;
+    let blocks = rows.div_ceil(lanes);
+    let bs = cols * lanes;
+    let (xp, bp, yp) = (x.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
+    let store = |acc: [float32x4_t; V], j0: usize| {
+        for (v, s) in acc.into_iter().enumerate() {
+            store_rows_f32(s, bp, yp, j0 + 4 * v, rows);
+        }
+    };
+    let mut b = 0;
+    while b + NB <= blocks {
+        let acc = float_blocks::<L, NB, V>(wp.add(b * bs), bs, cols, xp);
+        for (k, v) in acc.into_iter().enumerate() {
+            store(v, (b + k) * lanes);
+        }
+        b += NB;
+    }
+    while b < blocks {
+        let [v] = float_blocks::<L, 1, V>(wp.add(b * bs), bs, cols, xp);
+        store(v, b * lanes);
+        b += 1;
     }
 }
 
@@ -227,21 +327,193 @@ pub unsafe fn dense_f32_packed_neon(
     bias: &[f32],
     y: &mut [f32],
 ) {
-    let blocks = rows.div_ceil(4);
-    let bs = cols * 4;
-    let (wp, xp, bp, yp) = (data.as_ptr(), x.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
-    let mut b = 0;
-    while b + 4 <= blocks {
-        let acc = blocks_f32::<4>(wp.add(b * bs), bs, cols, xp);
-        for (k, v) in acc.into_iter().enumerate() {
-            store_rows_f32(v, bp, yp, (b + k) * 4, rows);
+    dense_float_packed::<F32x4, 4, 1>(data.as_ptr(), rows, cols, x, bias, y)
+}
+
+/// f16 dense layer on the packed layout with 8 lanes (widened in
+/// registers): two blocks (16 rows) at a time, then one. Bit-identical to
+/// [`dense_f32_packed_neon`] on the widened weights.
+///
+/// # Safety
+/// `data` holds `rows.div_ceil(8) * 8 * cols` values; `x` holds `cols`,
+/// `bias` and `y` hold `rows` values.
+pub unsafe fn dense_f16_packed_neon(
+    data: &[f16],
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+) {
+    dense_float_packed::<F16x8, 2, 2>(data.as_ptr(), rows, cols, x, bias, y)
+}
+
+/// Whether the CPU has the Armv8.2 dot-product instructions (FEAT_DotProd,
+/// `sdot`; the Jetson Orin's Cortex-A78AE has them, a Cortex-A72 does not),
+/// detected on the first call and cached. Detection: built with
+/// `target_feature = "dotprod"`, yes; else on Linux field DP (bits 47:44)
+/// of ID_AA64ISAR0_EL1, read with `mrs` (Linux 4.11 and later emulate the
+/// ID registers for user space, with the DP field visible; qemu-user
+/// does the same, and its `QEMU_CPU` choice decides the answer); elsewhere
+/// no. The first call is at load ([`super::packed::lanes_for`], when the
+/// layers are sized and packed), so the tick reads only the cache.
+pub fn dotprod() -> bool {
+    static STATE: AtomicU8 = AtomicU8::new(0);
+    match STATE.load(Ordering::Relaxed) {
+        0 => {
+            let d = detect_dotprod();
+            STATE.store(1 + d as u8, Ordering::Relaxed);
+            d
         }
-        b += 4;
+        s => s == 2,
     }
-    while b < blocks {
-        let [v] = blocks_f32::<1>(wp.add(b * bs), bs, cols, xp);
-        store_rows_f32(v, bp, yp, b * 4, rows);
-        b += 1;
+}
+
+fn detect_dotprod() -> bool {
+    if cfg!(target_feature = "dotprod") {
+        return true;
+    }
+    #[cfg(target_os = "linux")]
+    {
+        let isar0: u64;
+        // SAFETY: Linux emulates EL0 reads of the ID registers (above).
+        unsafe {
+            core::arch::asm!(
+                "mrs {}, ID_AA64ISAR0_EL1",
+                out(reg) isar0,
+                options(nomem, nostack, preserves_flags)
+            );
+        }
+        (isar0 >> 44) & 0xF >= 1
+    }
+    #[cfg(not(target_os = "linux"))]
+    false
+}
+
+/// Splits the 15-bit activation codes into signed base-128 digits for
+/// `sdot` (signed x signed bytes): `hi = xq >> 7` (arithmetic) and `lo = xq
+/// & 127`, so `xq = 128 * hi + lo` for every `xq` (floor division). For
+/// `|xq| <= 16383` (`kernels::quantize` clamps to it), `hi` lies in
+/// `-128..=127` and `lo` in `0..=127`: both are signed bytes, and no offset
+/// or row-sum correction is needed (unlike `packed::split_codes`, whose
+/// unsigned bytes serve `vpdpbusd`). Byte `t` of word `g` (in memory order)
+/// is column `4g + t`, as in `packed::split_codes`; columns past `xq.len()`
+/// up to the end of `hi`/`lo` (the padded groups) are 0.
+pub fn split_codes_sdot(xq: &[i16], hi: &mut [u32], lo: &mut [u32]) {
+    let hb: &mut [u8] = bytemuck::cast_slice_mut(hi);
+    let lb: &mut [u8] = bytemuck::cast_slice_mut(lo);
+    let n = xq.len().min(hb.len()).min(lb.len());
+    for ((h, l), &c) in hb.iter_mut().zip(lb.iter_mut()).zip(xq) {
+        *h = (c >> 7) as u8;
+        *l = (c & 127) as u8;
+    }
+    hb.iter_mut().skip(n).for_each(|h| *h = 0);
+    lb.iter_mut().skip(n).for_each(|l| *l = 0);
+}
+
+/// `acc.4s += w.16b . x.4b[lane]`: lane `r` of `acc` gains the dot product
+/// of bytes `4r .. 4r + 4` of `w` with bytes `4 * lane ..` of `x` (signed,
+/// exact, wrapping i32). Inline assembly: the dot-product intrinsics are
+/// unstable. Expands inside a `dotprod` function (the assembler needs it).
+macro_rules! sdot {
+    ($acc:expr, $w:expr, $x:expr, $lane:literal) => {
+        core::arch::asm!(
+            "sdot {a:v}.4s, {w:v}.16b, {x:v}.4b[{l}]",
+            a = inout(vreg) $acc,
+            w = in(vreg) $w,
+            x = in(vreg) $x,
+            l = const $lane,
+            options(pure, nomem, nostack, preserves_flags)
+        )
+    };
+}
+
+/// One column group (4 columns) of a 16-row block at `p` (64 bytes, four
+/// vectors of 4 rows): both digit sums of every row gain it.
+macro_rules! sdot_group {
+    ($p:expr, $ah:ident, $al:ident, $xh:expr, $xl:expr, $lane:literal) => {{
+        let p = $p;
+        let w = [
+            vld1q_s8(p),
+            vld1q_s8(p.add(16)),
+            vld1q_s8(p.add(32)),
+            vld1q_s8(p.add(48)),
+        ];
+        for v in 0..4 {
+            sdot!($ah[v], w[v], $xh, $lane);
+            sdot!($al[v], w[v], $xl, $lane);
+        }
+    }};
+}
+
+/// int8 dense layer on the packed 16-lane layout (`kernels::packed`, the
+/// `vpdpbusd` groups) with `sdot`, on the codes split by
+/// [`split_codes_sdot`] into `hi` and `lo` (`groups` words each): per block
+/// of 16 rows, eight accumulators (four vectors of 4 rows, two digits), one
+/// `sdot` per 4 rows x 4 columns and digit, the code words of four groups
+/// in one load and picked by lane.
+///
+/// **Exact.** With `H = sum_i w_i hi_i` and `L = sum_i w_i lo_i`,
+/// `sum_i w_i xq_i = 128 H + L` as integers. Every partial sum of `H` and
+/// `L` has magnitude at most `cols * 128 * 128 <= 2^24` (`|w| <= 128`,
+/// `|hi|, lo <= 128`, `cols <= capacity::MAX_INT8_INPUT` = 1024), so the
+/// `sdot` accumulators never wrap; `128 H + L` is formed by a wrapping
+/// shift and add, so it is the true sum modulo 2^32, and the true sum fits
+/// in i32 (`kernels::quantize`): the result equals the reference's i32 sum
+/// bit for bit, and [`requantize`] then rounds it like every int8 kernel.
+/// The stored row sums are not needed.
+///
+/// # Safety
+/// The CPU has FEAT_DotProd ([`dotprod`]); `q` holds `rows.div_ceil(16) *
+/// groups * 64` bytes (`Packed::pack`), `hi` and `lo` hold `groups` words,
+/// `scales`, `bias` and `y` hold `rows` values.
+#[target_feature(enable = "dotprod")]
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+pub unsafe fn dense_i8_packed_sdot(
+    q: &[i8],
+    scales: &[f32],
+    rows: usize,
+    groups: usize,
+    hi: &[u32],
+    lo: &[u32],
+    x_scale: f32,
+    bias: &[f32],
+    y: &mut [f32],
+) {
+    let (hp, lp) = (hi.as_ptr().cast::<i8>(), lo.as_ptr().cast::<i8>());
+    let (sp, bp, yp) = (scales.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
+    let full = groups / 4 * 4;
+    for b in 0..rows.div_ceil(16) {
+        let mut p = q.as_ptr().add(b * groups * 64);
+        let mut ah = [vdupq_n_s32(0); 4];
+        let mut al = [vdupq_n_s32(0); 4];
+        let mut g = 0;
+        while g < full {
+            let (xh, xl) = (vld1q_s8(hp.add(4 * g)), vld1q_s8(lp.add(4 * g)));
+            sdot_group!(p, ah, al, xh, xl, 0);
+            sdot_group!(p.add(64), ah, al, xh, xl, 1);
+            sdot_group!(p.add(128), ah, al, xh, xl, 2);
+            sdot_group!(p.add(192), ah, al, xh, xl, 3);
+            p = p.add(256);
+            g += 4;
+        }
+        while g < groups {
+            let xh = vreinterpretq_s8_u32(vld1q_dup_u32(hi.as_ptr().add(g)));
+            let xl = vreinterpretq_s8_u32(vld1q_dup_u32(lo.as_ptr().add(g)));
+            sdot_group!(p, ah, al, xh, xl, 0);
+            p = p.add(64);
+            g += 1;
+        }
+        let mut acc = [0i32; 16];
+        for v in 0..4 {
+            let s = vaddq_s32(vshlq_n_s32::<7>(ah[v]), al[v]);
+            vst1q_s32(acc.as_mut_ptr().add(4 * v), s);
+        }
+        let j0 = b * 16;
+        for (r, &a) in acc.iter().enumerate().take((rows - j0).min(16)) {
+            let j = j0 + r;
+            *yp.add(j) = requantize(a, *sp.add(j), x_scale, *bp.add(j));
+        }
     }
 }
 

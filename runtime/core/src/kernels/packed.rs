@@ -6,8 +6,9 @@
 //! side allocates once at load, sized by the core) in the layout of one
 //! kernel path:
 //!
-//! - **f32 / f16** (`lanes` = 16 on AVX-512, 8 on AVX2, 4 on NEON for f32
-//!   only): rows in blocks of
+//! - **f32 / f16** (`lanes` = 16 on AVX-512, 8 on AVX2; on NEON 4 for f32
+//!   and 8 for f16, so one 16-byte load of f16 widens to two f32 vectors
+//!   with `fcvtl`/`fcvtl2`): rows in blocks of
 //!   `lanes`; block `b` holds, column after column, the `lanes` weights of
 //!   rows `b * lanes ..`: element `(j, i)` is at `b * cols * lanes + i *
 //!   lanes + (j % lanes)`, `b = j / lanes`. A kernel multiplies one vector
@@ -23,7 +24,8 @@
 //!   row's sum is the same sequence of FMAs on the same values as the f16
 //!   layout, so results are bit-identical to it (tested); the layer takes
 //!   1.5 times its f16 bytes.
-//! - **int8 for `vpdpbusd`** (AVX-512 VNNI, `lanes` = 16): columns in
+//! - **int8 for `vpdpbusd`** (AVX-512 VNNI, `lanes` = 16; the same layout
+//!   on NEON for `sdot`, where the CPU has it): columns in
 //!   groups of 4 (the last zero-padded); block `b`, group `g` is 64 bytes,
 //!   lane `r` holding `W[b*16 + r][4g .. 4g + 4]`. Each row's weight sum is
 //!   stored beside it for the offset trick of [`split_codes`].
@@ -97,7 +99,9 @@ impl<'a> Arena<'a> {
 }
 
 /// Register lanes of the packed layout of `w` on `path`, or `None` when
-/// that path runs `w` from the file's row-major layout.
+/// that path runs `w` from the file's row-major layout. On aarch64, int8
+/// layers are packed for NEON only where `sdot` runs (detected once, here,
+/// at load: `kernels::neon::dotprod`); other CPUs always build that layout.
 pub fn lanes_for(path: KernelPath, w: &Weights<'_>) -> Option<usize> {
     match (path, w) {
         (
@@ -107,8 +111,18 @@ pub fn lanes_for(path: KernelPath, w: &Weights<'_>) -> Option<usize> {
         (KernelPath::Avx2, Weights::F32(_) | Weights::F16(_)) => Some(8),
         (KernelPath::Avx512Vnni | KernelPath::AmxInt8, Weights::I8 { .. }) => Some(16),
         (KernelPath::Neon, Weights::F32(_)) => Some(4),
+        (KernelPath::Neon, Weights::F16(_)) => Some(8),
+        (KernelPath::Neon, Weights::I8 { .. }) if neon_sdot() => Some(16),
         _ => None,
     }
+}
+
+/// Whether int8 layers get the `sdot` layout on NEON (see [`lanes_for`]).
+fn neon_sdot() -> bool {
+    #[cfg(target_arch = "aarch64")]
+    return super::neon::dotprod();
+    #[cfg(not(target_arch = "aarch64"))]
+    true
 }
 
 /// Whether f16 layers get the half-widened layout on `path` (the AVX-512

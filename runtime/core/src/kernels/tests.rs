@@ -166,6 +166,21 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
             );
         }
     }
+    // Packed f16 on NEON widens in registers and forms the FMAs of the f32
+    // kernel: bit-identical to the f32 layout of the widened weights.
+    if path == KernelPath::Neon {
+        let wide: Vec<f32> = h.iter().map(|v| v.to_f32()).collect();
+        let w = Weights::F32(view(&wide, p).columns(p.col_off, p.cols).unwrap());
+        let want = run_packed(path, KernelPath::Neon, &w, p).unwrap();
+        let got = &r16.iter().find(|(l, _)| *l == "neon").unwrap().1;
+        for j in 0..p.rows {
+            assert_eq!(
+                got[j].to_bits(),
+                want[j].to_bits(),
+                "{path:?} f16 packed vs f32 packed on the widened weights, row {j}"
+            );
+        }
+    }
     // int8
     let (q, s) = quantize_rows(p);
     let w8 = Weights::I8 {
@@ -174,9 +189,14 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
     };
     let slow = run(KernelPath::Reference, &w8, p);
     let all = results(path, &w8, p);
+    // VNNI groups and AMX tiles everywhere; the NEON (`sdot`) layout except
+    // on aarch64 without the dot-product instructions.
+    let neon_i8 = packed::lanes_for(KernelPath::Neon, &w8).is_some();
+    #[cfg(target_arch = "aarch64")]
+    assert_eq!(neon_i8, neon::dotprod());
     assert!(
-        all.len() == 3,
-        "int8 has two packed layouts (VNNI groups, AMX tiles)"
+        all.len() == 3 + neon_i8 as usize,
+        "int8 packed layouts: VNNI groups, AMX tiles (and NEON sdot)"
     );
     for (layout, fast) in &all {
         for j in 0..p.rows {
@@ -389,6 +409,34 @@ fn activations_are_bit_identical_on_every_path() {
                 assert!(same, "{act:?} on {path:?}");
             }
         }
+    }
+}
+
+/// The signed digits of `neon::split_codes_sdot` rebuild every code and fit
+/// signed bytes; padded columns are 0. With `DREAMFLOW_REQUIRE_KERNELS`
+/// naming `neon-dotprod` (CI under qemu, whose default CPU has it) the
+/// dot-product instructions must be detected.
+#[cfg(target_arch = "aarch64")]
+#[test]
+fn sdot_digits_rebuild_every_code() {
+    let codes: Vec<i16> = (-16383..=16383).collect();
+    let g = codes.len().div_ceil(4) + 3;
+    let (mut hi, mut lo) = (vec![7u32; g], vec![7u32; g]);
+    neon::split_codes_sdot(&codes, &mut hi, &mut lo);
+    let hb: &[u8] = bytemuck::cast_slice(&hi);
+    let lb: &[u8] = bytemuck::cast_slice(&lo);
+    for (i, &c) in codes.iter().enumerate() {
+        let (h, l) = (hb[i] as i8 as i32, lb[i] as i8 as i32);
+        assert_eq!(128 * h + l, c as i32, "code {c}");
+        assert!((0..=127).contains(&l), "code {c}: low digit {l}");
+    }
+    assert!(hb[codes.len()..]
+        .iter()
+        .chain(&lb[codes.len()..])
+        .all(|&b| b == 0));
+    let required = std::env::var("DREAMFLOW_REQUIRE_KERNELS").unwrap_or_default();
+    if required.split(',').any(|p| p.trim() == "neon-dotprod") {
+        assert!(neon::dotprod(), "neon-dotprod required but not detected");
     }
 }
 
