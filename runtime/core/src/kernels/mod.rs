@@ -433,12 +433,12 @@ fn dense_packed_act(
                     return Ok(Some(n));
                 },
                 // SAFETY: `neon::dotprod` proves `sdot`; `Packed::pack`
-                // sized `q` for 16 lanes and `groups` groups; lengths
-                // checked above.
+                // sized `q` for 16 lanes and `groups` (at least
+                // `cols.div_ceil(4)`) groups; lengths checked above.
+                // Quantizing and splitting the codes are one pass.
                 #[cfg(target_arch = "aarch64")]
                 (_, 16) if neon::dotprod() => unsafe {
-                    let s = quantize::quantize(x, xq);
-                    neon::split_codes_sdot(xq, hi, lo);
+                    let s = neon::quantize_split_sdot(x, hi, lo);
                     neon::dense_i8_packed_sdot(q, scales, rows, groups, hi, lo, s, bias, y);
                 },
                 _ => {

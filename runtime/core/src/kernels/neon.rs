@@ -15,6 +15,7 @@
 
 use super::matrix::MatRef;
 use super::numeric::requantize;
+use super::quantize;
 use core::arch::aarch64::*;
 use core::sync::atomic::{AtomicU8, Ordering};
 use half::f16;
@@ -398,7 +399,9 @@ fn detect_dotprod() -> bool {
 /// or row-sum correction is needed (unlike `packed::split_codes`, whose
 /// unsigned bytes serve `vpdpbusd`). Byte `t` of word `g` (in memory order)
 /// is column `4g + t`, as in `packed::split_codes`; columns past `xq.len()`
-/// up to the end of `hi`/`lo` (the padded groups) are 0.
+/// up to the end of `hi`/`lo` (padded groups) are 0. The scalar statement of
+/// the split, twin of [`quantize_split_sdot`] in the tests.
+#[cfg(test)]
 pub fn split_codes_sdot(xq: &[i16], hi: &mut [u32], lo: &mut [u32]) {
     let hb: &mut [u8] = bytemuck::cast_slice_mut(hi);
     let lb: &mut [u8] = bytemuck::cast_slice_mut(lo);
@@ -409,6 +412,62 @@ pub fn split_codes_sdot(xq: &[i16], hi: &mut [u32], lo: &mut [u32]) {
     }
     hb.iter_mut().skip(n).for_each(|h| *h = 0);
     lb.iter_mut().skip(n).for_each(|l| *l = 0);
+}
+
+/// [`quantize::quantize`] and the signed digit split of `split_codes_sdot`
+/// in one pass for [`dense_i8_packed_sdot`]: the scale by
+/// [`quantize::scale`], then 8 values at a time quantized with the same
+/// operations in the same order (multiply by `1 / s_x`; clamp by `fmaxnm`
+/// then `fminnm`, the instructions `f32::max` and `f32::min` compile to, so
+/// a NaN product becomes `-Q_MAX` as there; round by the magic add), split
+/// into `hi = code >> 7` and `lo = code & 127` and written straight as the
+/// code-word bytes; the 15-bit codes are never stored. Bytes past
+/// `x.len()` up to the end of `hi`/`lo` are 0. Identical words and scale to
+/// the two passes (tested).
+///
+/// # Safety
+/// `hi` and `lo` hold at least `x.len().div_ceil(4)` words.
+pub unsafe fn quantize_split_sdot(x: &[f32], hi: &mut [u32], lo: &mut [u32]) -> f32 {
+    let scale = quantize::scale(x);
+    let inv = vdupq_n_f32(1.0 / scale);
+    let (qmin, qmax) = (vdupq_n_f32(-quantize::Q_MAX), vdupq_n_f32(quantize::Q_MAX));
+    let magic = vdupq_n_f32(quantize::ROUND_MAGIC);
+    let magic_bits = vdupq_n_s32(quantize::ROUND_MAGIC.to_bits() as i32);
+    let low = vdupq_n_s16(127);
+    let n = x.len();
+    let cap = 4 * hi.len().min(lo.len());
+    let (hp, lp) = (hi.as_mut_ptr().cast::<i8>(), lo.as_mut_ptr().cast::<i8>());
+    // 8 codes from 8 inputs at `p`, split into the two digit vectors.
+    let digits = |p: *const f32| {
+        let code = |p: *const f32| {
+            let v = vmaxnmq_f32(vmulq_f32(vld1q_f32(p), inv), qmin);
+            let r = vaddq_f32(vminnmq_f32(v, qmax), magic);
+            vmovn_s32(vsubq_s32(vreinterpretq_s32_f32(r), magic_bits))
+        };
+        let c = vcombine_s16(code(p), code(p.add(4)));
+        (vmovn_s16(vshrq_n_s16::<7>(c)), vmovn_s16(vandq_s16(c, low)))
+    };
+    let mut i = 0;
+    while i + 8 <= n {
+        let (h, l) = digits(x.as_ptr().add(i));
+        vst1_s8(hp.add(i), h);
+        vst1_s8(lp.add(i), l);
+        i += 8;
+    }
+    if i < n {
+        // The last 1..7 inputs through a zero-padded copy.
+        let mut buf = [0f32; 8];
+        core::ptr::copy_nonoverlapping(x.as_ptr().add(i), buf.as_mut_ptr(), n - i);
+        let (h, l) = digits(buf.as_ptr());
+        let (mut hb, mut lb) = ([0i8; 8], [0i8; 8]);
+        vst1_s8(hb.as_mut_ptr(), h);
+        vst1_s8(lb.as_mut_ptr(), l);
+        core::ptr::copy_nonoverlapping(hb.as_ptr(), hp.add(i), n - i);
+        core::ptr::copy_nonoverlapping(lb.as_ptr(), lp.add(i), n - i);
+    }
+    core::ptr::write_bytes(hp.add(n), 0, cap - n);
+    core::ptr::write_bytes(lp.add(n), 0, cap - n);
+    scale
 }
 
 /// `acc.4s += w.16b . x.4b[lane]`: lane `r` of `acc` gains the dot product
@@ -448,7 +507,7 @@ macro_rules! sdot_group {
 
 /// int8 dense layer on the packed 16-lane layout (`kernels::packed`, the
 /// `vpdpbusd` groups) with `sdot`, on the codes split by
-/// [`split_codes_sdot`] into `hi` and `lo` (`groups` words each): per block
+/// [`quantize_split_sdot`] into `hi` and `lo` (`groups` words each): per block
 /// of 16 rows, eight accumulators (four vectors of 4 rows, two digits), one
 /// `sdot` per 4 rows x 4 columns and digit, the code words of four groups
 /// in one load and picked by lane.

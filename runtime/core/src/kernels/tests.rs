@@ -440,13 +440,10 @@ fn sdot_digits_rebuild_every_code() {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[test]
-fn quantize_split_fused_matches_two_passes() {
-    if !KernelPath::Avx512.is_supported() {
-        std::eprintln!("SKIP: AVX-512 not supported on this CPU");
-        return;
-    }
+/// Inputs for the fused quantize-and-split kernels: every length below 300,
+/// each with random values, exact ties of the rounding, random bit
+/// patterns (NaN, infinities, subnormals) and a cycle of special values.
+fn quantize_split_cases(mut check: impl FnMut(&[f32], &str)) {
     let specials = [
         0.0,
         -0.0,
@@ -475,18 +472,50 @@ fn quantize_split_fused_matches_two_passes() {
                     }
                 })
                 .collect();
-            let g = n.div_ceil(4);
-            let mut xq = vec![0i16; n];
-            let (mut h0, mut l0) = (vec![0u32; g], vec![0u32; g]);
-            let (mut h1, mut l1) = (vec![7u32; g], vec![7u32; g]);
-            let s0 = quantize::quantize(&x, &mut xq);
-            packed::split_codes(&xq, &mut h0, &mut l0);
-            // SAFETY: AVX-512 checked above; the word slices hold g values.
-            let s1 = unsafe { x86::quantize_split_avx512(&x, &mut h1, &mut l1) };
-            assert_eq!(s0.to_bits(), s1.to_bits(), "scale, n = {n}, case {case}");
-            assert_eq!((h0, l0), (h1, l1), "n = {n}, case {case}");
+            check(&x, &std::format!("n = {n}, case {case}"));
         }
     }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn quantize_split_fused_matches_two_passes() {
+    if !KernelPath::Avx512.is_supported() {
+        std::eprintln!("SKIP: AVX-512 not supported on this CPU");
+        return;
+    }
+    quantize_split_cases(|x, what| {
+        let g = x.len().div_ceil(4);
+        let mut xq = vec![0i16; x.len()];
+        let (mut h0, mut l0) = (vec![0u32; g], vec![0u32; g]);
+        let (mut h1, mut l1) = (vec![7u32; g], vec![7u32; g]);
+        let s0 = quantize::quantize(x, &mut xq);
+        packed::split_codes(&xq, &mut h0, &mut l0);
+        // SAFETY: AVX-512 checked above; the word slices hold g values.
+        let s1 = unsafe { x86::quantize_split_avx512(x, &mut h1, &mut l1) };
+        assert_eq!(s0.to_bits(), s1.to_bits(), "scale, {what}");
+        assert_eq!((h0, l0), (h1, l1), "{what}");
+    });
+}
+
+/// The NEON twin: `neon::quantize_split_sdot` against `quantize::quantize`
+/// and `neon::split_codes_sdot`, with extra (padding) words that must come
+/// out 0.
+#[cfg(target_arch = "aarch64")]
+#[test]
+fn quantize_split_sdot_matches_two_passes() {
+    quantize_split_cases(|x, what| {
+        let g = x.len().div_ceil(4) + 2;
+        let mut xq = vec![0i16; x.len()];
+        let (mut h0, mut l0) = (vec![0u32; g], vec![0u32; g]);
+        let (mut h1, mut l1) = (vec![7u32; g], vec![7u32; g]);
+        let s0 = quantize::quantize(x, &mut xq);
+        neon::split_codes_sdot(&xq, &mut h0, &mut l0);
+        // SAFETY: the word slices hold more than x.len() / 4 values.
+        let s1 = unsafe { neon::quantize_split_sdot(x, &mut h1, &mut l1) };
+        assert_eq!(s0.to_bits(), s1.to_bits(), "scale, {what}");
+        assert_eq!((h0, l0), (h1, l1), "{what}");
+    });
 }
 
 /// [`dense_layer_act`] (fused epilogue where the kernel has one) against
