@@ -9,7 +9,8 @@
 #      weight-file faults, zero allocation, callgrind instruction counts, the
 #      link protocol, and dreamflow run --config against the robot and map
 #      stubs over pseudo-terminals and UDP with injected faults)
-#   4. the core's tests on aarch64 under qemu-user (NEON kernels)
+#   4. the core's tests on aarch64 under qemu-user (NEON kernels; the
+#      kernel suite again on a CPU without sdot, QEMU_CPU=cortex-a72)
 #   5. the core and the link protocol crate built for thumbv7em-none-eabihf
 #      (no_std, no allocator), and a no_std static library linking the core
 #   6. the simulator's Python bindings: built with maturin, installed into
@@ -62,7 +63,12 @@ step "tests (x86-64)"
 DREAMFLOW_REQUIRE_KERNELS="$req" cargo test --workspace --locked
 
 step "core tests (aarch64 under qemu-user)"
-DREAMFLOW_REQUIRE_KERNELS=neon cargo test -p dreamflow-core --target aarch64-unknown-linux-gnu --locked
+# qemu's default CPU has the dot-product instructions: the packed int8
+# kernel (sdot) must be detected and run.
+DREAMFLOW_REQUIRE_KERNELS=neon,neon-dotprod cargo test -p dreamflow-core --target aarch64-unknown-linux-gnu --locked
+
+step "core kernel tests (aarch64 without sdot: Cortex-A72 under qemu-user)"
+QEMU_CPU=cortex-a72 DREAMFLOW_REQUIRE_KERNELS=neon cargo test -p dreamflow-core --target aarch64-unknown-linux-gnu --locked --lib kernels::
 
 step "core build (thumbv7em-none-eabihf: no_std, no allocator)"
 cargo build -p dreamflow-core --target thumbv7em-none-eabihf --release --locked

@@ -413,9 +413,7 @@ fn activations_are_bit_identical_on_every_path() {
 }
 
 /// The signed digits of `neon::split_codes_sdot` rebuild every code and fit
-/// signed bytes; padded columns are 0. With `DREAMFLOW_REQUIRE_KERNELS`
-/// naming `neon-dotprod` (CI under qemu, whose default CPU has it) the
-/// dot-product instructions must be detected.
+/// signed bytes; padded columns are 0.
 #[cfg(target_arch = "aarch64")]
 #[test]
 fn sdot_digits_rebuild_every_code() {
@@ -434,9 +432,25 @@ fn sdot_digits_rebuild_every_code() {
         .iter()
         .chain(&lb[codes.len()..])
         .all(|&b| b == 0));
+}
+
+/// With `DREAMFLOW_REQUIRE_KERNELS` naming `neon-dotprod` (CI under qemu,
+/// whose default CPU has it) the dot-product instructions must be
+/// detected, so the `sdot` kernel is what the suite runs; the answer is
+/// cached and stable.
+#[cfg(target_arch = "aarch64")]
+#[test]
+fn neon_dotprod_detection() {
+    let first = neon::dotprod();
+    assert_eq!(first, neon::dotprod());
     let required = std::env::var("DREAMFLOW_REQUIRE_KERNELS").unwrap_or_default();
     if required.split(',').any(|p| p.trim() == "neon-dotprod") {
-        assert!(neon::dotprod(), "neon-dotprod required but not detected");
+        assert!(
+            first,
+            "neon-dotprod required (DREAMFLOW_REQUIRE_KERNELS) but not detected"
+        );
+    } else if !first {
+        std::eprintln!("NOTE: no dot-product instructions: int8 stays on the file layout");
     }
 }
 
