@@ -601,3 +601,42 @@ pub fn write_fpcr(v: u64) {
         core::arch::asm!("msr fpcr, {}", in(reg) v, options(nomem, nostack, preserves_flags));
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::vec::Vec;
+
+    /// `fcvtl`/`fcvtl2` widen all 65,536 f16 values exactly, in the default
+    /// mode and with FPCR.FZ set (the tick's mode), as the f16 packed
+    /// kernel's doc claims.
+    #[test]
+    fn fcvtl_widens_every_f16_exactly_with_and_without_flushing() {
+        let all: Vec<f16> = (0..=u16::MAX).map(f16::from_bits).collect();
+        for flush in [false, true] {
+            let _fp = flush.then(super::super::fpmode::FlushSubnormals::enter);
+            for chunk in all.chunks_exact(8) {
+                let mut got = [0f32; 8];
+                // SAFETY: `chunk` holds 8 values, `got` 8 slots.
+                unsafe {
+                    let [lo, hi] = F16x8::load(chunk.as_ptr());
+                    vst1q_f32(got.as_mut_ptr(), lo);
+                    vst1q_f32(got.as_mut_ptr().add(4), hi);
+                }
+                for (h, g) in chunk.iter().zip(got) {
+                    let want = h.to_f32();
+                    if want.is_nan() {
+                        assert!(g.is_nan(), "{:#06x} (flush {flush})", h.to_bits());
+                    } else {
+                        assert_eq!(
+                            g.to_bits(),
+                            want.to_bits(),
+                            "{:#06x} (flush {flush})",
+                            h.to_bits()
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
