@@ -65,9 +65,10 @@ fn run(path: KernelPath, w: &Weights<'_>, p: &Problem) -> Vec<f32> {
 }
 
 /// Layouts the packed kernels are checked in: 4 lanes (NEON f32), 8 lanes
-/// (AVX2 floats) and 16 lanes (AVX-512 floats, the VNNI int8 groups, the
-/// AMX tiles' padded groups). Packing is plain copying,
-/// so every layout is built on every CPU; a path without a kernel for it
+/// (AVX2 floats, NEON f16) and 16 lanes (AVX-512 floats, the VNNI int8
+/// groups, which NEON's `sdot` also reads, the AMX tiles' padded groups).
+/// Packing is plain copying, so every layout is built on every CPU (NEON
+/// int8 except on aarch64 without `sdot`); a path without a kernel for it
 /// runs the safe packed loops.
 const PACK_LAYOUTS: [KernelPath; 4] = [
     KernelPath::Neon,
