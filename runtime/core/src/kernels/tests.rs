@@ -65,9 +65,10 @@ fn run(path: KernelPath, w: &Weights<'_>, p: &Problem) -> Vec<f32> {
 }
 
 /// Layouts the packed kernels are checked in: 4 lanes (NEON f32), 8 lanes
-/// (AVX2 floats) and 16 lanes (AVX-512 floats, the VNNI int8 groups, the
-/// AMX tiles' padded groups). Packing is plain copying,
-/// so every layout is built on every CPU; a path without a kernel for it
+/// (AVX2 floats, NEON f16) and 16 lanes (AVX-512 floats, the VNNI int8
+/// groups, which NEON's `sdot` also reads, the AMX tiles' padded groups).
+/// Packing is plain copying, so every layout is built on every CPU (NEON
+/// int8 except on aarch64 without `sdot`); a path without a kernel for it
 /// runs the safe packed loops.
 const PACK_LAYOUTS: [KernelPath; 4] = [
     KernelPath::Neon,
@@ -166,6 +167,21 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
             );
         }
     }
+    // Packed f16 on NEON widens in registers and forms the FMAs of the f32
+    // kernel: bit-identical to the f32 layout of the widened weights.
+    if path == KernelPath::Neon {
+        let wide: Vec<f32> = h.iter().map(|v| v.to_f32()).collect();
+        let w = Weights::F32(view(&wide, p).columns(p.col_off, p.cols).unwrap());
+        let want = run_packed(path, KernelPath::Neon, &w, p).unwrap();
+        let got = &r16.iter().find(|(l, _)| *l == "neon").unwrap().1;
+        for j in 0..p.rows {
+            assert_eq!(
+                got[j].to_bits(),
+                want[j].to_bits(),
+                "{path:?} f16 packed vs f32 packed on the widened weights, row {j}"
+            );
+        }
+    }
     // int8
     let (q, s) = quantize_rows(p);
     let w8 = Weights::I8 {
@@ -174,9 +190,14 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
     };
     let slow = run(KernelPath::Reference, &w8, p);
     let all = results(path, &w8, p);
+    // VNNI groups and AMX tiles everywhere; the NEON (`sdot`) layout except
+    // on aarch64 without the dot-product instructions.
+    let neon_i8 = packed::lanes_for(KernelPath::Neon, &w8).is_some();
+    #[cfg(target_arch = "aarch64")]
+    assert_eq!(neon_i8, neon::dotprod());
     assert!(
-        all.len() == 3,
-        "int8 has two packed layouts (VNNI groups, AMX tiles)"
+        all.len() == 3 + neon_i8 as usize,
+        "int8 packed layouts: VNNI groups, AMX tiles (and NEON sdot)"
     );
     for (layout, fast) in &all {
         for j in 0..p.rows {
@@ -392,13 +413,52 @@ fn activations_are_bit_identical_on_every_path() {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
+/// The signed digits of `neon::split_codes_sdot` rebuild every code and fit
+/// signed bytes; padded columns are 0.
+#[cfg(target_arch = "aarch64")]
 #[test]
-fn quantize_split_fused_matches_two_passes() {
-    if !KernelPath::Avx512.is_supported() {
-        std::eprintln!("SKIP: AVX-512 not supported on this CPU");
-        return;
+fn sdot_digits_rebuild_every_code() {
+    let codes: Vec<i16> = (-16383..=16383).collect();
+    let g = codes.len().div_ceil(4) + 3;
+    let (mut hi, mut lo) = (vec![7u32; g], vec![7u32; g]);
+    neon::split_codes_sdot(&codes, &mut hi, &mut lo);
+    let hb: &[u8] = bytemuck::cast_slice(&hi);
+    let lb: &[u8] = bytemuck::cast_slice(&lo);
+    for (i, &c) in codes.iter().enumerate() {
+        let (h, l) = (hb[i] as i8 as i32, lb[i] as i8 as i32);
+        assert_eq!(128 * h + l, c as i32, "code {c}");
+        assert!((0..=127).contains(&l), "code {c}: low digit {l}");
     }
+    assert!(hb[codes.len()..]
+        .iter()
+        .chain(&lb[codes.len()..])
+        .all(|&b| b == 0));
+}
+
+/// With `DREAMFLOW_REQUIRE_KERNELS` naming `neon-dotprod` (CI under qemu,
+/// whose default CPU has it) the dot-product instructions must be
+/// detected, so the `sdot` kernel is what the suite runs; the answer is
+/// cached and stable.
+#[cfg(target_arch = "aarch64")]
+#[test]
+fn neon_dotprod_detection() {
+    let first = neon::dotprod();
+    assert_eq!(first, neon::dotprod());
+    let required = std::env::var("DREAMFLOW_REQUIRE_KERNELS").unwrap_or_default();
+    if required.split(',').any(|p| p.trim() == "neon-dotprod") {
+        assert!(
+            first,
+            "neon-dotprod required (DREAMFLOW_REQUIRE_KERNELS) but not detected"
+        );
+    } else if !first {
+        std::eprintln!("NOTE: no dot-product instructions: int8 stays on the file layout");
+    }
+}
+
+/// Inputs for the fused quantize-and-split kernels: every length below 300,
+/// each with random values, exact ties of the rounding, random bit
+/// patterns (NaN, infinities, subnormals) and a cycle of special values.
+fn quantize_split_cases(mut check: impl FnMut(&[f32], &str)) {
     let specials = [
         0.0,
         -0.0,
@@ -427,18 +487,50 @@ fn quantize_split_fused_matches_two_passes() {
                     }
                 })
                 .collect();
-            let g = n.div_ceil(4);
-            let mut xq = vec![0i16; n];
-            let (mut h0, mut l0) = (vec![0u32; g], vec![0u32; g]);
-            let (mut h1, mut l1) = (vec![7u32; g], vec![7u32; g]);
-            let s0 = quantize::quantize(&x, &mut xq);
-            packed::split_codes(&xq, &mut h0, &mut l0);
-            // SAFETY: AVX-512 checked above; the word slices hold g values.
-            let s1 = unsafe { x86::quantize_split_avx512(&x, &mut h1, &mut l1) };
-            assert_eq!(s0.to_bits(), s1.to_bits(), "scale, n = {n}, case {case}");
-            assert_eq!((h0, l0), (h1, l1), "n = {n}, case {case}");
+            check(&x, &std::format!("n = {n}, case {case}"));
         }
     }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn quantize_split_fused_matches_two_passes() {
+    if !KernelPath::Avx512.is_supported() {
+        std::eprintln!("SKIP: AVX-512 not supported on this CPU");
+        return;
+    }
+    quantize_split_cases(|x, what| {
+        let g = x.len().div_ceil(4);
+        let mut xq = vec![0i16; x.len()];
+        let (mut h0, mut l0) = (vec![0u32; g], vec![0u32; g]);
+        let (mut h1, mut l1) = (vec![7u32; g], vec![7u32; g]);
+        let s0 = quantize::quantize(x, &mut xq);
+        packed::split_codes(&xq, &mut h0, &mut l0);
+        // SAFETY: AVX-512 checked above; the word slices hold g values.
+        let s1 = unsafe { x86::quantize_split_avx512(x, &mut h1, &mut l1) };
+        assert_eq!(s0.to_bits(), s1.to_bits(), "scale, {what}");
+        assert_eq!((h0, l0), (h1, l1), "{what}");
+    });
+}
+
+/// The NEON twin: `neon::quantize_split_sdot` against `quantize::quantize`
+/// and `neon::split_codes_sdot`, with extra (padding) words that must come
+/// out 0.
+#[cfg(target_arch = "aarch64")]
+#[test]
+fn quantize_split_sdot_matches_two_passes() {
+    quantize_split_cases(|x, what| {
+        let g = x.len().div_ceil(4) + 2;
+        let mut xq = vec![0i16; x.len()];
+        let (mut h0, mut l0) = (vec![0u32; g], vec![0u32; g]);
+        let (mut h1, mut l1) = (vec![7u32; g], vec![7u32; g]);
+        let s0 = quantize::quantize(x, &mut xq);
+        neon::split_codes_sdot(&xq, &mut h0, &mut l0);
+        // SAFETY: the word slices hold more than x.len() / 4 values.
+        let s1 = unsafe { neon::quantize_split_sdot(x, &mut h1, &mut l1) };
+        assert_eq!(s0.to_bits(), s1.to_bits(), "scale, {what}");
+        assert_eq!((h0, l0), (h1, l1), "{what}");
+    });
 }
 
 /// [`dense_layer_act`] (fused epilogue where the kernel has one) against
