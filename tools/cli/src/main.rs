@@ -196,8 +196,8 @@ enum Command {
         /// Number of ticks, in [1, 1e7].
         #[arg(long, default_value_t = 1000, value_parser = tick_count)]
         ticks: usize,
-        /// Kernel path (reference, portable, avx2, avx512, neon); default:
-        /// the fastest this CPU supports.
+        /// Kernel path (reference, portable, avx2, avx512, avx512-vnni,
+        /// amx-int8, neon); default: the fastest this CPU supports.
         #[arg(long)]
         kernels: Option<String>,
         /// Seed of the synthetic inputs.
