@@ -22,7 +22,7 @@
 //! `ORT_DYLIB_PATH`: libonnxruntime, default the venv's onnxruntime wheel).
 //! A peer that cannot run prints a `SKIP` line with the reason.
 
-use dreamflow_bench::probes::{Peaks, Probe};
+use dreamflow_bench::probes::{self, Peaks, Probe};
 use dreamflow_bench::{
     cpu_model, pin_to_cpu, svg, us, weight_bytes_per_tick, write_section, Stats,
 };
@@ -443,6 +443,21 @@ fn main() {
         }
         peaks.keep_best(Peaks::measure(1024));
     }
+    // Read bandwidth against buffer size: where the L2 runs out (the f32
+    // tick's unique weights are close to its size).
+    let sweep: Vec<(usize, f64)> = [256, 512, 1024, 1536, 2048, 3072, 4096]
+        .into_iter()
+        .map(|kib| {
+            let best = (0..3)
+                .map(|_| probes::read_bandwidth(kib).rate)
+                .fold(0.0, f64::max);
+            (kib, best)
+        })
+        .collect();
+    let sweep_text: Vec<String> = sweep
+        .iter()
+        .map(|(kib, r)| format!("{kib} KiB {:.0}", r / 1e9))
+        .collect();
     let Peaks {
         read: bw,
         fma,
@@ -479,6 +494,8 @@ fn main() {
         .iter()
         .map(|f| weight_bytes_per_tick(&Policy::with_path(f, path).unwrap()))
         .collect();
+    // The f32 policy's packed arena (files[0] is f32): its weights, each read at least once a tick.
+    let unique_f32 = Policy::arena_len_for(&files[0], path).unwrap();
     let macs = cfg.macs_per_tick();
     let dtype_ix = |d: Dtype| dtypes.iter().position(|&x| x == d).unwrap();
     let bw_floor = |d: Dtype| bytes[dtype_ix(d)] as f64 / bw.rate;
@@ -505,7 +522,8 @@ fn main() {
          f32 FMA peak {}; int8 VNNI peak {}. Bandwidth floor = weight bytes read per tick / read bandwidth \
          (f32 {:.2} MB: {:.1} us; f16 {:.2} MB: {:.1} us; int8 {:.2} MB: {:.1} us); compute floor = \
          multiply-adds / peak (f32 and f16 on the FMA peak: {}; int8 on the VNNI peak: {}). \
-         Share = floor / median.\n\n\
+         Share = floor / median. Read bandwidth by buffer size (GB/s, best of 3, after the rounds): {}; \
+         the f32 tick's unique weights ({:.2} MB) are where it falls, so part of them comes from L3 every tick.\n\n\
          | configuration | median (us) | p99 (us) | p99.9 (us) | max (us) | stalls (> {STALL}x median) | \
          median vs ours (same dtype) | max abs action error vs f64 | bandwidth-floor share | compute-floor share |\n\
          |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
@@ -524,6 +542,8 @@ fn main() {
         bw_floor(Dtype::I8) * 1e6,
         floor_us(compute_floor(Dtype::F32)),
         floor_us(compute_floor(Dtype::I8)),
+        sweep_text.join(", "),
+        unique_f32 as f64 / 1e6,
     ));
     for r in &rows {
         let s = &r.stats;

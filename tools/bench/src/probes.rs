@@ -48,7 +48,7 @@ pub fn read_bandwidth(kib: usize) -> Probe {
     let rate = best(5, || {
         for _ in 0..passes {
             // SAFETY: `widest_sum` picked a function this CPU supports.
-            black_box(unsafe { sum(black_box(&buf)) });
+            black_box(unsafe { sum(black_box(buf)) });
         }
         (passes * buf.len() * 4) as f64
     });
