@@ -16,9 +16,9 @@
 //! - **Tiles:** palette 1, two pairs of 2 x 16 i32 accumulators
 //!   (`tmm0`/`tmm3`, `tmm5`/`tmm6`) for two row blocks each, alternating so
 //!   that the next pair's tile work runs while the current pair's epilogue
-//!   does; `tmm1` the `A` tile, `tmm2`/`tmm4` the `B` tiles. Loading
-//!   the configuration costs about 75 ns, so a kernel call loads it only
-//!   when the thread's current one differs (`sttilecfg`, a few ns), and
+//!   does; `tmm1` the `A` tile, `tmm2`/`tmm4` the `B` tiles. A kernel call
+//!   loads the configuration (`ldtilecfg`) only when the thread's current
+//!   one (`sttilecfg`) differs, so a tick loads it once, and
 //!   [`TileScope`] releases the tiles at the end of a tick or stage.
 //! - **Permission:** Linux hands out tile state per process on request
 //!   (`arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)`, kernel 5.16 or

@@ -47,6 +47,12 @@ impl<'a, T> MatRef<'a, T> {
         Self::new(self.data.get(start..)?, self.rows, n, self.stride)
     }
 
+    /// Rows `start..` of this view (`None` when none is left).
+    pub fn rows_from(&self, start: usize) -> Option<Self> {
+        let data = self.data.get(start.checked_mul(self.stride)?..)?;
+        Self::new(data, self.rows.checked_sub(start)?, self.cols, self.stride)
+    }
+
     /// Row `j` (`cols` elements). Panics if `j >= rows`; kernels only call
     /// it with `j < rows`.
     pub fn row(&self, j: usize) -> &'a [T] {

@@ -142,6 +142,17 @@ impl KernelPath {
         Self::ALL.into_iter().find(|p| p.name() == name)
     }
 
+    /// Whether the path runs the AVX-512 F + BW kernels (for the layers it
+    /// has nothing more specific for): `Avx512`, `Avx512Vnni`, `AmxInt8`.
+    pub fn has_avx512(self) -> bool {
+        matches!(self, Self::Avx512 | Self::Avx512Vnni | Self::AmxInt8)
+    }
+
+    /// Whether the path has AVX-512 VNNI: `Avx512Vnni`, `AmxInt8`.
+    pub fn has_vnni(self) -> bool {
+        matches!(self, Self::Avx512Vnni | Self::AmxInt8)
+    }
+
     /// Whether this CPU can run the path.
     pub fn is_supported(self) -> bool {
         match self {
@@ -271,25 +282,28 @@ pub fn dense(
 }
 
 /// Dispatch of a packed float layer: the AVX-512 kernel for 16 lanes, the
-/// AVX2 kernel for 8 (on either path: AVX-512 implies AVX2), else the safe
-/// packed loop. Used only inside [`dense_packed`], after its length checks.
+/// AVX2 kernel for 8 (on either path: AVX-512 implies AVX2), the NEON
+/// kernel for its lanes on aarch64, else the safe packed loop. Used only
+/// inside [`dense_packed`], after its length checks.
 macro_rules! float_packed {
-    ($path:expr, $p:expr, $d:expr, $x:expr, $bias:expr, $y:expr, $k512:ident, $k256:ident) => {
+    ($path:expr, $p:expr, $d:expr, $x:expr, $bias:expr, $y:expr,
+     $k512:ident, $k256:ident, $kneon:ident, $neon_lanes:literal) => {
         match ($path, $p.lanes()) {
             // SAFETY: `Kernels` proves the path is supported; `Packed::pack`
             // sized the data for its lanes; lengths checked in `dense_packed`.
             #[cfg(target_arch = "x86_64")]
-            (KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8, 16) => unsafe {
+            (path, 16) if path.has_avx512() => unsafe {
                 x86::$k512($d, $p.shape().0, $p.shape().1, $x, $bias, $y)
             },
             #[cfg(target_arch = "x86_64")]
-            (
-                KernelPath::Avx2
-                | KernelPath::Avx512
-                | KernelPath::Avx512Vnni
-                | KernelPath::AmxInt8,
-                8,
-            ) => unsafe { x86::$k256($d, $p.shape().0, $p.shape().1, $x, $bias, $y) },
+            (path, 8) if path == KernelPath::Avx2 || path.has_avx512() => unsafe {
+                x86::$k256($d, $p.shape().0, $p.shape().1, $x, $bias, $y)
+            },
+            // SAFETY: NEON is baseline on aarch64; as above for its lanes.
+            #[cfg(target_arch = "aarch64")]
+            (_, $neon_lanes) => unsafe {
+                neon::$kneon($d, $p.shape().0, $p.shape().1, $x, $bias, $y)
+            },
             _ => {
                 let _ = $d;
                 packed::dense_float_packed($p, $x, $bias, $y)
@@ -335,41 +349,30 @@ fn dense_packed_act(
     let path = kernels.0;
     let _ = act;
     match p.data() {
-        // SAFETY: NEON is baseline on aarch64; `Packed::pack` sized `d` for
-        // 4 lanes; lengths checked above.
-        #[cfg(target_arch = "aarch64")]
-        PackedData::F32(d) if p.lanes() == 4 => unsafe {
-            neon::dense_f32_packed_neon(d, rows, cols, x, bias, y)
-        },
-        PackedData::F32(d) => {
-            float_packed!(
-                path,
-                p,
-                d,
-                x,
-                bias,
-                y,
-                dense_f32_packed_avx512,
-                dense_f32_packed_avx2
-            )
-        }
-        // SAFETY: as above, for 8 lanes of f16.
-        #[cfg(target_arch = "aarch64")]
-        PackedData::F16(d) if p.lanes() == 8 => unsafe {
-            neon::dense_f16_packed_neon(d, rows, cols, x, bias, y)
-        },
-        PackedData::F16(d) => {
-            float_packed!(
-                path,
-                p,
-                d,
-                x,
-                bias,
-                y,
-                dense_f16_packed_avx512,
-                dense_f16_packed_avx2
-            )
-        }
+        PackedData::F32(d) => float_packed!(
+            path,
+            p,
+            d,
+            x,
+            bias,
+            y,
+            dense_f32_packed_avx512,
+            dense_f32_packed_avx2,
+            dense_f32_packed_neon,
+            4
+        ),
+        PackedData::F16(d) => float_packed!(
+            path,
+            p,
+            d,
+            x,
+            bias,
+            y,
+            dense_f16_packed_avx512,
+            dense_f16_packed_avx2,
+            dense_f16_packed_neon,
+            8
+        ),
         PackedData::F16Mixed {
             wide,
             narrow,
@@ -378,7 +381,7 @@ fn dense_packed_act(
             // SAFETY: `Kernels` proves AVX-512; `Packed::pack` sized both
             // halves for 16 lanes; lengths checked above.
             #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8 => unsafe {
+            path if path.has_avx512() => unsafe {
                 x86::dense_f16_mixed_avx512(wide, narrow, wide_blocks, rows, cols, x, bias, y)
             },
             _ => {
@@ -425,7 +428,7 @@ fn dense_packed_act(
                 // checked above. Quantizing and splitting the codes are one
                 // pass.
                 #[cfg(target_arch = "x86_64")]
-                (KernelPath::Avx512Vnni | KernelPath::AmxInt8, 16) => unsafe {
+                (path, 16) if path.has_vnni() => unsafe {
                     let s = x86::quantize_split_avx512(x, hi, lo);
                     let n = x86::dense_i8_packed_vnni(
                         q, row_sums, scales, rows, groups, hi, lo, s, bias, y, act,
@@ -513,9 +516,7 @@ fn quantize_for(path: KernelPath, x: &[f32], xq: &mut [i16]) -> f32 {
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx2 => unsafe { x86::quantize_avx2(x, xq) },
         #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8 => unsafe {
-            x86::quantize_avx512(x, xq)
-        },
+        p if p.has_avx512() => unsafe { x86::quantize_avx512(x, xq) },
         _ => quantize::quantize(x, xq),
     }
 }
@@ -528,9 +529,7 @@ pub fn activate(kernels: Kernels, act: Activation, v: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx2 => unsafe { x86::activate_avx2(act, v) },
         #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8 => unsafe {
-            x86::activate_avx512(act, v)
-        },
+        p if p.has_avx512() => unsafe { x86::activate_avx512(act, v) },
         _ => activation::apply(act, v),
     }
 }
@@ -542,9 +541,7 @@ fn dense_f32(path: KernelPath, m: MatRef<'_, f32>, x: &[f32], b: &[f32], y: &mut
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx2 => unsafe { x86::dense_f32_avx2(m, x, b, y) },
         #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8 => unsafe {
-            x86::dense_f32_avx512(m, x, b, y)
-        },
+        p if p.has_avx512() => unsafe { x86::dense_f32_avx512(m, x, b, y) },
         #[cfg(target_arch = "aarch64")]
         KernelPath::Neon => unsafe { neon::dense_f32_neon(m, x, b, y) },
         _ => portable::dense_f32(m, x, b, y),
@@ -558,9 +555,7 @@ fn dense_f16(path: KernelPath, m: MatRef<'_, f16>, x: &[f32], b: &[f32], y: &mut
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx2 => unsafe { x86::dense_f16_avx2(m, x, b, y) },
         #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8 => unsafe {
-            x86::dense_f16_avx512(m, x, b, y)
-        },
+        p if p.has_avx512() => unsafe { x86::dense_f16_avx512(m, x, b, y) },
         _ => portable::dense_f16(m, x, b, y),
     }
 }
@@ -583,9 +578,7 @@ fn dense_i8(
         #[cfg(target_arch = "x86_64")]
         KernelPath::Avx512 => unsafe { x86::dense_i8_avx512(q, scales, xq, s, b, y) },
         #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx512Vnni | KernelPath::AmxInt8 => unsafe {
-            x86::dense_i8_avx512_vnni(q, scales, xq, s, b, y)
-        },
+        p if p.has_vnni() => unsafe { x86::dense_i8_avx512_vnni(q, scales, xq, s, b, y) },
         #[cfg(target_arch = "aarch64")]
         KernelPath::Neon => unsafe { neon::dense_i8_neon(q, scales, xq, s, b, y) },
         _ => portable::dense_i8(q, scales, xq, s, b, y),

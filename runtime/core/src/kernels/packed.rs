@@ -104,12 +104,9 @@ impl<'a> Arena<'a> {
 /// at load: `kernels::neon::dotprod`); other CPUs always build that layout.
 pub fn lanes_for(path: KernelPath, w: &Weights<'_>) -> Option<usize> {
     match (path, w) {
-        (
-            KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8,
-            Weights::F32(_) | Weights::F16(_),
-        ) => Some(16),
+        (p, Weights::F32(_) | Weights::F16(_)) if p.has_avx512() => Some(16),
         (KernelPath::Avx2, Weights::F32(_) | Weights::F16(_)) => Some(8),
-        (KernelPath::Avx512Vnni | KernelPath::AmxInt8, Weights::I8 { .. }) => Some(16),
+        (p, Weights::I8 { .. }) if p.has_vnni() => Some(16),
         (KernelPath::Neon, Weights::F32(_)) => Some(4),
         (KernelPath::Neon, Weights::F16(_)) => Some(8),
         (KernelPath::Neon, Weights::I8 { .. }) if neon_sdot() => Some(16),
@@ -128,10 +125,7 @@ fn neon_sdot() -> bool {
 /// Whether f16 layers get the half-widened layout on `path` (the AVX-512
 /// paths, whose kernel interleaves the two halves).
 pub fn mixed_f16(path: KernelPath) -> bool {
-    matches!(
-        path,
-        KernelPath::Avx512 | KernelPath::Avx512Vnni | KernelPath::AmxInt8
-    )
+    path.has_avx512()
 }
 
 /// Column groups of 4 an int8 layer of `cols` columns stores per block on
@@ -241,11 +235,7 @@ impl<'a> Packed<'a> {
                         wide[(b * cols + i) * lanes + r] = widen_f16(v);
                     }
                 }
-                let rest = MatRef {
-                    data: m.data.get(split * m.stride..).unwrap_or(&[]),
-                    rows: rows - split,
-                    ..m
-                };
+                let rest = m.rows_from(split).ok_or(needed)?;
                 let narrow = pack_float(rest, lanes, blocks - wide_blocks, arena).ok_or(needed)?;
                 PackedData::F16Mixed {
                     wide,
