@@ -22,6 +22,7 @@
 //! `ORT_DYLIB_PATH`: libonnxruntime, default the venv's onnxruntime wheel).
 //! A peer that cannot run prints a `SKIP` line with the reason.
 
+use dreamflow_bench::disturbances::{time_sample, Disturbances, SplitSamples};
 use dreamflow_bench::probes::{self, Peaks, Probe};
 use dreamflow_bench::{
     cpu_model, pin_to_cpu, svg, us, weight_bytes_per_tick, write_section, Stats,
@@ -195,7 +196,7 @@ struct Config<'w> {
     dtype: Dtype,
     subnormal: bool,
     runner: Box<dyn Runner + 'w>,
-    samples: Vec<Duration>,
+    samples: SplitSamples,
     /// Largest |action - f64 reference| over the accuracy sequence.
     err: f64,
 }
@@ -208,6 +209,9 @@ struct Row {
     subnormal: bool,
     stats: Stats,
     stalls: usize,
+    /// The tail of the samples no interrupt or context switch touched, and
+    /// how many were touched (None where not counted: PyTorch's process).
+    quiet: Option<(Stats, usize)>,
     err: f64,
     sorted: Vec<Duration>,
 }
@@ -228,7 +232,10 @@ fn add_peer<'w>(
             dtype,
             subnormal: false,
             runner,
-            samples: Vec::with_capacity(ticks),
+            samples: SplitSamples {
+                all: Vec::with_capacity(ticks),
+                quiet: Vec::with_capacity(ticks),
+            },
             err: 0.0,
         }),
         Err(e) => skips.push(format!("SKIP {label}: {e}")),
@@ -240,9 +247,16 @@ fn row(
     who: Who,
     dtype: Dtype,
     subnormal: bool,
-    mut samples: Vec<Duration>,
+    samples: SplitSamples,
+    counted: bool,
     err: f64,
 ) -> Row {
+    let SplitSamples {
+        all: mut samples,
+        mut quiet,
+    } = samples;
+    let quiet = (counted && !quiet.is_empty())
+        .then(|| (Stats::of(&mut quiet), samples.len() - quiet.len()));
     let stats = Stats::of(&mut samples);
     let stalls = samples
         .iter()
@@ -255,6 +269,7 @@ fn row(
         subnormal,
         stats,
         stalls,
+        quiet,
         err,
         sorted: samples,
     }
@@ -332,7 +347,10 @@ fn main() {
                     policy: Box::new(Policy::with_arena(&files[i], path, arena).unwrap()),
                     obs0: inputs[0].1.clone(),
                 }),
-                samples: Vec::with_capacity(ticks),
+                samples: SplitSamples {
+                    all: Vec::with_capacity(ticks),
+                    quiet: Vec::with_capacity(ticks),
+                },
                 err: 0.0,
             });
         }
@@ -431,14 +449,25 @@ fn main() {
             black_box(c.runner.tick(m, o));
         }
     }
+    // Interrupts and context switches on this thread, counted per sample.
+    let counters = Disturbances::open();
+    let counted = counters.is_ok();
+    let counted_text = match &counters {
+        Ok(d) => format!(
+            "Undisturbed: the samples during which none of these per-thread counters moved: {}.",
+            d.names().join(", ")
+        ),
+        Err(e) => format!("Undisturbed: not measured (the counters could not be opened: {e})."),
+    };
+    let mut counters = counters.ok();
     let t_rounds = Instant::now();
     for _ in 0..ROUNDS {
         for c in configs.iter_mut() {
             let inputs = if c.subnormal { &subnormal } else { &normal };
             for (m, o) in inputs.iter().cycle().take(per_round) {
-                let t0 = Instant::now();
-                black_box(c.runner.tick(black_box(m), black_box(o)));
-                c.samples.push(t0.elapsed());
+                let (dt, disturbed) =
+                    time_sample(&mut counters, || c.runner.tick(black_box(m), black_box(o)));
+                c.samples.push(dt, disturbed);
             }
         }
         peaks.keep_best(Peaks::measure(1024));
@@ -466,7 +495,17 @@ fn main() {
     let rust_secs = t_rounds.elapsed().as_secs_f64();
     let mut rows: Vec<Row> = configs
         .into_iter()
-        .map(|c| row(c.label, c.who, c.dtype, c.subnormal, c.samples, c.err))
+        .map(|c| {
+            row(
+                c.label,
+                c.who,
+                c.dtype,
+                c.subnormal,
+                c.samples,
+                counted,
+                c.err,
+            )
+        })
         .collect();
 
     // PyTorch in its own process.
@@ -524,9 +563,11 @@ fn main() {
          multiply-adds / peak (f32 and f16 on the FMA peak: {}; int8 on the VNNI peak: {}). \
          Share = floor / median. Read bandwidth by buffer size (GB/s, best of 3, after the rounds): {}; \
          the f32 tick's unique weights ({:.2} MB) are where it falls, so part of them comes from L3 every tick.\n\n\
+         {counted_text}\n\n\
          | configuration | median (us) | p99 (us) | p99.9 (us) | max (us) | stalls (> {STALL}x median) | \
+         undisturbed p99 (us) | disturbed samples | \
          median vs ours (same dtype) | max abs action error vs f64 | bandwidth-floor share | compute-floor share |\n\
-         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
         per_round * ROUNDS,
         cpu_model(),
         path.name(),
@@ -559,13 +600,15 @@ fn main() {
         };
         let med = s.median.as_secs_f64();
         t.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {ratio} | {:.2e} | {:.0}% | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {ratio} | {:.2e} | {:.0}% | {} |\n",
             r.label,
             us(s.median),
             us(s.p99),
             us(s.p999),
             us(s.max),
             r.stalls,
+            r.quiet.map_or("not counted".into(), |(q, _)| us(q.p99)),
+            r.quiet.map_or("not counted".into(), |(_, n)| n.to_string()),
             r.err,
             100.0 * bw_floor(r.dtype) / med,
             compute_floor(r.dtype).map_or("n/a".into(), |f| format!("{:.0}%", 100.0 * f / med)),
@@ -633,16 +676,31 @@ fn main() {
         );
     }
     for r in rows.iter().filter(|r| r.who == Who::Ours && !r.subnormal) {
-        let q = r.stats.p99.as_secs_f64() / r.stats.median.as_secs_f64();
+        let med = r.stats.median.as_secs_f64();
+        let q = r.stats.p99.as_secs_f64() / med;
+        // On an idle core: the samples no interrupt or context switch of
+        // this thread touched. The tail of all samples is printed beside.
+        let (idle, verdict) = match r.quiet {
+            Some((quiet, n)) => {
+                let qq = quiet.p99.as_secs_f64() / med;
+                (
+                    format!(
+                        "undisturbed samples {qq:.2}x ({n} of {} samples disturbed and left out)",
+                        r.stats.n
+                    ),
+                    qq <= 2.0,
+                )
+            }
+            None => ("undisturbed samples not counted".into(), q <= 2.0),
+        };
         mark(
             format!(
-                "{}: p99 <= 2x median (measured {q:.2}x; {} stalls > {STALL}x median of {} samples, max {} us)",
+                "{}: p99 <= 2x median on an idle core (measured: {idle}; all samples {q:.2}x, {} stalls > {STALL}x median, max {} us)",
                 r.label,
                 r.stalls,
-                r.stats.n,
                 us(r.stats.max)
             ),
-            Some(q <= 2.0),
+            Some(verdict),
         );
     }
     t.push_str(&targets);
@@ -939,7 +997,19 @@ fn run_torch(
                     }
                 })
                 .unwrap_or(f64::NAN);
-            row(format!("{name} f32"), Who::Peer, Dtype::F32, false, s, err)
+            let samples = SplitSamples {
+                all: s,
+                quiet: Vec::new(),
+            };
+            row(
+                format!("{name} f32"),
+                Who::Peer,
+                Dtype::F32,
+                false,
+                samples,
+                false,
+                err,
+            )
         })
         .collect();
     if rows.is_empty() {

@@ -8,6 +8,7 @@
 //! Reproduce: `cargo bench -p dreamflow-bench --bench tick`
 //! (`DREAMFLOW_BENCH_TICKS=N` changes the samples per configuration).
 
+use dreamflow_bench::disturbances::{time_sample, Disturbances, SplitSamples};
 use dreamflow_bench::{cpu_model, pin_to_cpu, us, weight_bytes_per_tick, write_section, Stats};
 use dreamflow_core::{Dtype, KernelPath, Policy, WeightFile};
 use dreamflow_testkit::fixture::{paper_spec, FloatModel, InputGen};
@@ -47,7 +48,7 @@ fn main() {
         /// Inputs with every other value subnormal (the time must not move).
         subnormal: bool,
         policy: Box<Policy<'w>>,
-        samples: Vec<Duration>,
+        samples: SplitSamples,
     }
     // Every policy packed at load (`Policy::with_arena`), as the runtime
     // binds them; the arenas are allocated first (they outlive the policies).
@@ -71,7 +72,10 @@ fn main() {
             path,
             subnormal,
             policy: Box::new(Policy::with_arena(&files[f], path, arena).unwrap()),
-            samples: Vec::with_capacity(ticks),
+            samples: SplitSamples {
+                all: Vec::with_capacity(ticks),
+                quiet: Vec::with_capacity(ticks),
+            },
         });
     }
     let cfg = configs[0].policy.config().clone();
@@ -108,6 +112,16 @@ fn main() {
             black_box(c.policy.tick(map, obs).unwrap());
         }
     }
+    // Interrupts and context switches on this thread, counted per sample.
+    let counters = Disturbances::open();
+    let counted = match &counters {
+        Ok(d) => format!(
+            "Undisturbed: the samples during which none of these counters moved: {}.",
+            d.names().join(", ")
+        ),
+        Err(e) => format!("Undisturbed: not measured (the counters could not be opened: {e})."),
+    };
+    let mut counters = counters.ok();
     // Interleave: every round runs each configuration for `per_round` ticks.
     for _ in 0..ROUNDS {
         for c in configs.iter_mut() {
@@ -117,9 +131,10 @@ fn main() {
                 &inputs
             };
             for (map, obs) in inputs.iter().cycle().take(per_round) {
-                let t0 = Instant::now();
-                black_box(c.policy.tick(black_box(map), black_box(obs)).unwrap());
-                c.samples.push(t0.elapsed());
+                let (dt, disturbed) = time_sample(&mut counters, || {
+                    c.policy.tick(black_box(map), black_box(obs)).unwrap()
+                });
+                c.samples.push(dt, disturbed);
             }
         }
     }
@@ -144,9 +159,21 @@ fn main() {
         .map(|c| weight_bytes_per_tick(&c.policy))
         .collect();
     let stage_table = stage_breakdown(&files, &dtypes, &inputs, per_round * ROUNDS / 4);
+    let quiet: Vec<(Stats, usize)> = configs
+        .iter_mut()
+        .map(|c| {
+            // Every sample disturbed (never seen): the tail of all of them.
+            let q = if c.samples.quiet.is_empty() {
+                Stats::of(&mut c.samples.all)
+            } else {
+                Stats::of(&mut c.samples.quiet)
+            };
+            (q, c.samples.disturbed())
+        })
+        .collect();
     let stats: Vec<(Dtype, KernelPath, bool, Stats)> = configs
         .iter_mut()
-        .map(|c| (c.dtype, c.path, c.subnormal, Stats::of(&mut c.samples)))
+        .map(|c| (c.dtype, c.path, c.subnormal, Stats::of(&mut c.samples.all)))
         .collect();
     let base = stats
         .iter()
@@ -160,12 +187,13 @@ fn main() {
          weights, {} ticks per configuration in {ROUNDS} interleaved rounds, {pin}.\n\n\
          CPU: {}.\n\n\
          Command: `cargo bench -p dreamflow-bench --bench tick`\n\n\
-         | weights | kernels | median (us) | p99 (us) | max (us) | mean (us) | GMAC/s | weight bytes read | GB/s | median vs f32 portable |\n\
-         |---|---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+         {counted}\n\n\
+         | weights | kernels | median (us) | p99 (us) | max (us) | mean (us) | undisturbed p99 (us) | disturbed samples | GMAC/s | weight bytes read | GB/s | median vs f32 portable |\n\
+         |---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
         per_round * ROUNDS,
         cpu_model()
     ));
-    for ((dtype, path, subnormal, s), b) in stats.iter().zip(&bytes) {
+    for (((dtype, path, subnormal, s), b), (q, disturbed)) in stats.iter().zip(&bytes).zip(&quiet) {
         let kernels = if *subnormal {
             let ordinary = stats
                 .iter()
@@ -180,13 +208,16 @@ fn main() {
             path.name().to_string()
         };
         table.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {:.1} | {:.2} MB | {:.1} | {:.2}x |\n",
+            "| {} | {} | {} | {} | {} | {} | {} ({:.2}x median) | {} | {:.1} | {:.2} MB | {:.1} | {:.2}x |\n",
             dtype.name(),
             kernels,
             us(s.median),
             us(s.p99),
             us(s.max),
             us(s.mean),
+            us(q.p99),
+            q.p99.as_secs_f64() / s.median.as_secs_f64(),
+            disturbed,
             macs as f64 / s.median.as_secs_f64() / 1e9,
             *b as f64 / 1e6,
             *b as f64 / s.median.as_secs_f64() / 1e9,
@@ -194,7 +225,7 @@ fn main() {
         ));
     }
     table.push_str(&format!(
-        "| f32 | reference (scalar loops, {} ticks) | {} | {} | {} | {} | {:.1} | | | {:.2}x |\n",
+        "| f32 | reference (scalar loops, {} ticks) | {} | {} | {} | {} | | | {:.1} | | | {:.2}x |\n",
         ref_stats.n,
         us(ref_stats.median),
         us(ref_stats.p99),

@@ -7,11 +7,11 @@
 //! `cargo run --release -p dreamflow-bench --example tick_loop -- <f32|f16|int8> <path> [seconds]`
 //! (path: a `KernelPath` name, e.g. `amx-int8`, `avx512-vnni`).
 
+use dreamflow_bench::disturbances::{time_sample, Disturbances, SplitSamples};
 use dreamflow_bench::pin_to_cpu;
 use dreamflow_core::{Dtype, KernelPath, Policy, WeightFile};
 use dreamflow_testkit::fixture::{paper_spec, FloatModel, InputGen};
 use dreamflow_testkit::AlignedBuf;
-use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 fn median_us(v: &mut [Duration]) -> f64 {
@@ -42,15 +42,24 @@ fn main() {
     let mut gen = InputGen::new(5);
     let (map, obs) = (gen.height_map(cfg.map.cells(), 0.2), gen.obs(cfg.obs_dim));
     p.reset_history(&obs).expect("sizes");
-    let mut ticks = Vec::new();
+    let mut counters = Disturbances::open().map_err(|e| eprintln!("{e}")).ok();
+    let mut ticks = SplitSamples::default();
     let end = Instant::now() + Duration::from_secs_f64(secs);
     while Instant::now() < end {
-        let t0 = Instant::now();
-        black_box(p.tick(&map, &obs).expect("sizes"));
-        ticks.push(t0.elapsed());
+        let (dt, disturbed) = time_sample(&mut counters, || p.tick(&map, &obs).expect("sizes"));
+        ticks.push(dt, disturbed);
     }
-    let n = ticks.len();
-    let tick = median_us(&mut ticks);
+    let n = ticks.all.len();
+    let disturbed = ticks.disturbed();
+    let tick = median_us(&mut ticks.all);
+    let p99 = ticks.all[n * 99 / 100].as_secs_f64() * 1e6;
+    let q = ticks.quiet.len();
+    let quiet_p99 = if q > 0 {
+        median_us(&mut ticks.quiet);
+        ticks.quiet[q * 99 / 100].as_secs_f64() * 1e6
+    } else {
+        f64::NAN
+    };
     let (ld, cd) = (cfg.latent_dim, cfg.context_dim);
     let mut cond = vec![0f32; cfg.map.cells()];
     let hist = p.history().to_vec();
@@ -77,9 +86,11 @@ fn main() {
         .map(|v| format!("{:.2}", median_us(v)))
         .collect();
     println!(
-        "{} {}: tick median {tick:.2} us ({n} ticks) | encode / context / predict / act medians {} us",
+        "{} {}: tick median {tick:.2} us, p99 {p99:.1} us ({:.2}x; {n} ticks), undisturbed p99 {quiet_p99:.1} us ({:.2}x; {disturbed} ticks disturbed) | encode / context / predict / act medians {} us",
         dtype.name(),
         path.name(),
+        p99 / tick,
+        quiet_p99 / tick,
         s.join(" / ")
     );
 }

@@ -5,6 +5,7 @@
 //! machine probes ([`probes`]) and the latency picture ([`svg`]).
 //! Benchmarks time; tests count.
 
+pub mod disturbances;
 pub mod probes;
 pub mod svg;
 
