@@ -7,7 +7,9 @@
 //! `tools/bench/python/peers.py`). The ONNX graphs come from
 //! model_export's reference PyTorch modules fed with the fixture's
 //! weights. The Rust configurations alternate in rounds in this process;
-//! PyTorch's two alternate in rounds in their own process.
+//! PyTorch's two alternate in rounds in their own process, driven by this
+//! one: a PyTorch round runs after each Rust round, so every runtime meets
+//! the same machine (this VM's speed drifts by up to 1.4x in minutes).
 //!
 //! It reports per configuration the median, p99, p99.9, max and stalls,
 //! the ratio to this runtime (same dtype), the largest action difference
@@ -31,8 +33,9 @@ use dreamflow_core::{Dtype, KernelPath, Policy, WeightFile};
 use dreamflow_testkit::fixture::{paper_spec, FloatModel, InputGen};
 use dreamflow_testkit::{reference, AlignedBuf};
 use std::hint::black_box;
+use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::time::{Duration, Instant};
 
 const ROUNDS: usize = 10;
@@ -460,6 +463,11 @@ fn main() {
         Err(e) => format!("Undisturbed: not measured (the counters could not be opened: {e})."),
     };
     let mut counters = counters.ok();
+    // PyTorch in its own process, one of its rounds after each of ours.
+    println!("starting PyTorch ({ROUNDS} rounds x {per_round} ticks per configuration, between the Rust rounds) ...");
+    let mut torch = Torch::start(
+        &python, &script, &cache, &dfw[0], &normal, &hist0, per_round,
+    );
     let t_rounds = Instant::now();
     for _ in 0..ROUNDS {
         for c in configs.iter_mut() {
@@ -468,6 +476,11 @@ fn main() {
                 let (dt, disturbed) =
                     time_sample(&mut counters, || c.runner.tick(black_box(m), black_box(o)));
                 c.samples.push(dt, disturbed);
+            }
+        }
+        if let Ok(t) = torch.as_mut() {
+            if let Err(e) = t.round() {
+                torch = Err(e);
             }
         }
         peaks.keep_best(Peaks::measure(1024));
@@ -508,17 +521,10 @@ fn main() {
         })
         .collect();
 
-    // PyTorch in its own process.
-    let (torch_rows, torch_info) = run_torch(
-        &python,
-        &script,
-        &cache,
-        &dfw[0],
-        &normal,
-        &hist0,
-        per_round,
-        &want_normal,
-    );
+    let (torch_rows, torch_info) = match torch {
+        Ok(t) => t.finish(&want_normal),
+        Err(e) => (Err(e), "PyTorch: not run".into()),
+    };
     match torch_rows {
         Ok(r) => rows.extend(r),
         Err(e) => {
@@ -552,8 +558,9 @@ fn main() {
     t.push_str(&format!(
         "Full tick at batch 1 on the seeded paper-size fixture (`FloatModel::seeded(paper_spec(1), 1)`, \
          {macs} multiply-adds), the 16 inputs of `benches/tick.rs` cycled, one thread, {pin}. \
-         Rust configurations: {} ticks each in {ROUNDS} interleaved rounds in one process ({rust_secs:.0} s with the probes); \
-         PyTorch: the same inputs, its two configurations interleaved in {ROUNDS} rounds in its own process, \
+         Rust configurations: {} ticks each in {ROUNDS} interleaved rounds in one process; \
+         PyTorch: the same inputs, its two configurations interleaved in its own process, one of its {ROUNDS} rounds after each Rust round \
+         ({rust_secs:.0} s for all rounds with the probes), \
          pinned to the same CPU.\n\n\
          CPU: {}. Kernel path: {}. ONNX Runtime: {ort_version}. tract-onnx 0.23.10. {torch_info}.\n\n\
          Command: `cargo bench -p dreamflow-bench --bench peers`\n\n\
@@ -870,30 +877,36 @@ fn max_diff(got: &[[f32; 3]], want: &[[f64; 3]]) -> f64 {
         )
 }
 
-/// Runs `peers.py torch` on the same inputs; parses its samples and the
-/// actions of the accuracy sequence.
-#[allow(clippy::too_many_arguments)]
-fn run_torch(
-    python: &Path,
-    script: &Path,
-    cache: &Path,
-    dfw: &[u8],
-    inputs: &[Input],
-    hist0: &[f32],
-    per_round: usize,
-    want: &[[f64; 3]],
-) -> (Result<Vec<Row>, String>, String) {
-    let info = "PyTorch: not run".to_string();
-    if !python.exists() {
-        return (
-            Err(format!(
+/// PyTorch eager and TorchScript in their own process (`peers.py torch
+/// --serve`) on the same inputs, driven round by round between the Rust
+/// rounds so that both meet the same machine.
+struct Torch {
+    child: Child,
+    stdin: ChildStdin,
+    stdout: BufReader<ChildStdout>,
+    out_file: PathBuf,
+    err_file: PathBuf,
+}
+
+impl Torch {
+    /// Writes the fixture and the inputs, starts the process and waits
+    /// until it has loaded, traced and warmed up (`ready`).
+    #[allow(clippy::too_many_arguments)]
+    fn start(
+        python: &Path,
+        script: &Path,
+        cache: &Path,
+        dfw: &[u8],
+        inputs: &[Input],
+        hist0: &[f32],
+        per_round: usize,
+    ) -> Result<Self, String> {
+        if !python.exists() {
+            return Err(format!(
                 "no Python at {} (set DREAMFLOW_VENV)",
                 python.display()
-            )),
-            info,
-        );
-    }
-    let io = || -> Result<(PathBuf, PathBuf, PathBuf), String> {
+            ));
+        }
         std::fs::create_dir_all(cache).map_err(|e| e.to_string())?;
         let fixture = cache.join("fixture-f32.dfw");
         std::fs::write(&fixture, dfw).map_err(|e| e.to_string())?;
@@ -908,112 +921,159 @@ fn run_torch(
             bytes.extend_from_slice(&v.to_le_bytes());
         }
         std::fs::write(&input_file, bytes).map_err(|e| e.to_string())?;
-        Ok((fixture, input_file, cache.join("torch.txt")))
-    };
-    let (fixture, input_file, out_file) = match io() {
-        Ok(p) => p,
-        Err(e) => return (Err(e), info),
-    };
-    println!(
-        "running PyTorch ({} rounds x {per_round} ticks per configuration) ...",
-        ROUNDS
-    );
-    let out = Command::new(python)
-        .arg(script)
-        .args([
-            "torch".as_ref(),
-            fixture.as_os_str(),
-            "--inputs".as_ref(),
-            input_file.as_os_str(),
-        ])
-        .args(["--out".as_ref(), out_file.as_os_str()])
-        .args([
-            "--rounds",
-            &ROUNDS.to_string(),
-            "--per-round",
-            &per_round.to_string(),
-            "--cpu",
-            &CPU.to_string(),
-        ])
-        .env("OMP_NUM_THREADS", "1")
-        .env("MKL_NUM_THREADS", "1")
-        .output();
-    match out {
-        Ok(o) if o.status.success() => {}
-        Ok(o) => {
-            let err = String::from_utf8_lossy(&o.stderr);
-            let last: Vec<&str> = err.lines().rev().take(3).collect();
-            return (
-                Err(format!("peers.py torch failed: {}", last.join(" | "))),
-                info,
-            );
-        }
-        Err(e) => return (Err(format!("cannot run {}: {e}", python.display())), info),
+        let (out_file, err_file) = (cache.join("torch.txt"), cache.join("torch.err"));
+        let err = std::fs::File::create(&err_file).map_err(|e| e.to_string())?;
+        let mut child = Command::new(python)
+            .arg(script)
+            .args([
+                "torch".as_ref(),
+                fixture.as_os_str(),
+                "--inputs".as_ref(),
+                input_file.as_os_str(),
+            ])
+            .args(["--out".as_ref(), out_file.as_os_str()])
+            .args([
+                "--per-round",
+                &per_round.to_string(),
+                "--cpu",
+                &CPU.to_string(),
+                "--serve",
+            ])
+            .env("OMP_NUM_THREADS", "1")
+            .env("MKL_NUM_THREADS", "1")
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(err)
+            .spawn()
+            .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+        let (Some(stdin), Some(stdout)) = (child.stdin.take(), child.stdout.take()) else {
+            let _ = child.kill();
+            return Err("no pipes to peers.py".into());
+        };
+        let mut t = Self {
+            child,
+            stdin,
+            stdout: BufReader::new(stdout),
+            out_file,
+            err_file,
+        };
+        t.expect("ready")?;
+        Ok(t)
     }
-    let text = match std::fs::read_to_string(&out_file) {
-        Ok(t) => t,
-        Err(e) => return (Err(format!("{}: {e}", out_file.display())), info),
-    };
-    let mut info = info;
-    let mut samples: Vec<(String, Vec<Duration>)> = Vec::new();
-    let mut actions: Vec<(String, Vec<f32>)> = Vec::new();
-    for line in text.lines() {
-        let mut it = line.split_whitespace();
-        match (it.next(), it.next()) {
-            (Some("info"), _) => {
-                info = format!(
-                    "PyTorch: {}",
-                    line.trim_start_matches("info ")
-                        .trim_start_matches("torch ")
-                )
+
+    /// Reads the next line; it must be `want`.
+    fn expect(&mut self, want: &str) -> Result<(), String> {
+        let mut line = String::new();
+        match self.stdout.read_line(&mut line) {
+            Ok(n) if n > 0 && line.trim() == want => Ok(()),
+            r => {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                let err = std::fs::read_to_string(&self.err_file).unwrap_or_default();
+                let last: Vec<&str> = err.lines().rev().take(3).collect();
+                Err(format!(
+                    "peers.py torch: expected '{want}', got {:?} ({})",
+                    r.map(|_| line.trim().to_string()),
+                    last.join(" | ")
+                ))
             }
-            (Some("samples"), Some(name)) => samples.push((
-                name.replace('_', " "),
-                it.filter_map(|v| v.parse::<u64>().ok())
-                    .map(Duration::from_nanos)
-                    .collect(),
-            )),
-            (Some("actions"), Some(name)) => actions.push((
-                name.replace('_', " "),
-                it.filter_map(|v| v.parse::<f32>().ok()).collect(),
-            )),
-            _ => {}
         }
     }
-    let rows: Vec<Row> = samples
-        .into_iter()
-        .filter(|(_, s)| !s.is_empty())
-        .map(|(name, s)| {
-            let err = actions
-                .iter()
-                .find(|(n, _)| *n == name)
-                .map(|(_, a)| {
-                    let got: Vec<[f32; 3]> =
-                        a.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-                    if got.len() == want.len() {
-                        max_diff(&got, want)
-                    } else {
-                        f64::NAN
-                    }
-                })
-                .unwrap_or(f64::NAN);
-            let samples = SplitSamples {
-                all: s,
-                quiet: Vec::new(),
-            };
-            row(
-                format!("{name} f32"),
-                Who::Peer,
-                Dtype::F32,
-                false,
-                samples,
-                false,
-                err,
-            )
-        })
-        .collect();
-    if rows.is_empty() {
-        return (Err(format!("no samples in {}", out_file.display())), info);
+
+    /// One round of both configurations.
+    fn round(&mut self) -> Result<(), String> {
+        writeln!(self.stdin, "round")
+            .and_then(|_| self.stdin.flush())
+            .map_err(|e| format!("peers.py torch: {e}"))?;
+        self.expect("done")
     }
-    (Ok(rows), info)
+
+    /// Ends the process and parses its samples and the actions of the
+    /// accuracy sequence.
+    fn finish(mut self, want: &[[f64; 3]]) -> (Result<Vec<Row>, String>, String) {
+        let info = "PyTorch: not run".to_string();
+        let _ = writeln!(self.stdin, "end").and_then(|_| self.stdin.flush());
+        drop(self.stdin);
+        match self.child.wait() {
+            Ok(st) if st.success() => {}
+            r => {
+                let err = std::fs::read_to_string(&self.err_file).unwrap_or_default();
+                let last: Vec<&str> = err.lines().rev().take(3).collect();
+                return (
+                    Err(format!(
+                        "peers.py torch failed ({r:?}): {}",
+                        last.join(" | ")
+                    )),
+                    info,
+                );
+            }
+        }
+        let out_file = self.out_file;
+        let text = match std::fs::read_to_string(&out_file) {
+            Ok(t) => t,
+            Err(e) => return (Err(format!("{}: {e}", out_file.display())), info),
+        };
+        let mut info = info;
+        let mut samples: Vec<(String, Vec<Duration>)> = Vec::new();
+        let mut actions: Vec<(String, Vec<f32>)> = Vec::new();
+        for line in text.lines() {
+            let mut it = line.split_whitespace();
+            match (it.next(), it.next()) {
+                (Some("info"), _) => {
+                    info = format!(
+                        "PyTorch: {}",
+                        line.trim_start_matches("info ")
+                            .trim_start_matches("torch ")
+                    )
+                }
+                (Some("samples"), Some(name)) => samples.push((
+                    name.replace('_', " "),
+                    it.filter_map(|v| v.parse::<u64>().ok())
+                        .map(Duration::from_nanos)
+                        .collect(),
+                )),
+                (Some("actions"), Some(name)) => actions.push((
+                    name.replace('_', " "),
+                    it.filter_map(|v| v.parse::<f32>().ok()).collect(),
+                )),
+                _ => {}
+            }
+        }
+        let rows: Vec<Row> = samples
+            .into_iter()
+            .filter(|(_, s)| !s.is_empty())
+            .map(|(name, s)| {
+                let err = actions
+                    .iter()
+                    .find(|(n, _)| *n == name)
+                    .map(|(_, a)| {
+                        let got: Vec<[f32; 3]> =
+                            a.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+                        if got.len() == want.len() {
+                            max_diff(&got, want)
+                        } else {
+                            f64::NAN
+                        }
+                    })
+                    .unwrap_or(f64::NAN);
+                let samples = SplitSamples {
+                    all: s,
+                    quiet: Vec::new(),
+                };
+                row(
+                    format!("{name} f32"),
+                    Who::Peer,
+                    Dtype::F32,
+                    false,
+                    samples,
+                    false,
+                    err,
+                )
+            })
+            .collect();
+        if rows.is_empty() {
+            return (Err(format!("no samples in {}", out_file.display())), info);
+        }
+        (Ok(rows), info)
+    }
 }

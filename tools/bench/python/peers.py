@@ -13,7 +13,8 @@
   history the tick used: shifted by one observation, the new one last).
 - `torch`: times PyTorch eager and TorchScript (jit.trace + freeze) on that
   module, one thread, pinned, in alternating rounds, and writes the samples
-  and the actions of a fixed input sequence for the bench to read.
+  and the actions of a fixed input sequence for the bench to read. With
+  `--serve` the bench drives the rounds over stdin/stdout, between its own.
 """
 
 from __future__ import annotations
@@ -179,10 +180,16 @@ def read_inputs(path: Path, cfg: ModelConfig) -> tuple[np.ndarray, np.ndarray, n
     return rows[:, : cfg.map_cells].copy(), rows[:, cfg.map_cells :].copy(), flat[-h:].copy()
 
 
-def time_torch(dfw: Path, inputs: Path, out: Path, rounds: int, per_round: int, cpu: int) -> None:
+def time_torch(dfw: Path, inputs: Path, out: Path, rounds: int, per_round: int, cpu: int, serve: bool = False) -> None:
     """Eager and TorchScript in alternating rounds; writes `out` as lines
     `samples NAME ns...` and `actions NAME a...` (the actions of the input
-    sequence run once from the initial history)."""
+    sequence run once from the initial history).
+
+    With `serve`, the rounds are the caller's: after warming up it prints
+    `ready`, then runs one round per `round` line read from stdin and
+    answers `done`, until `end` (or end of input). The bench interleaves
+    these rounds with its own, so PyTorch meets the same machine as the
+    other runtimes."""
     torch.set_num_threads(1)
     pinned = "not pinned"
     try:
@@ -212,7 +219,8 @@ def time_torch(dfw: Path, inputs: Path, out: Path, rounds: int, per_round: int, 
             actions[name] = acts
             for i in range(200):
                 fn(maps_t[i % n], obs_t[i % n], hist)
-        for _ in range(rounds):
+
+        def one_round() -> None:
             for name, fn in configs.items():
                 hist = hist0_t
                 s = samples[name]
@@ -220,6 +228,17 @@ def time_torch(dfw: Path, inputs: Path, out: Path, rounds: int, per_round: int, 
                     t0 = time.perf_counter_ns()
                     _, hist = fn(maps_t[i % n], obs_t[i % n], hist)
                     s.append(time.perf_counter_ns() - t0)
+
+        if serve:
+            print("ready", flush=True)
+            for line in sys.stdin:
+                if line.strip() != "round":
+                    break
+                one_round()
+                print("done", flush=True)
+        else:
+            for _ in range(rounds):
+                one_round()
     lines = [f"info torch {torch.__version__}, {pinned}, {torch.get_num_threads()} thread"]
     for name in configs:
         key = name.replace(" ", "_")
@@ -241,11 +260,16 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--rounds", type=int, default=10)
     t.add_argument("--per-round", type=int, default=200)
     t.add_argument("--cpu", type=int, default=1)
+    t.add_argument(
+        "--serve",
+        action="store_true",
+        help="run one round per 'round' line on stdin (answering 'done') until 'end'",
+    )
     a = ap.parse_args(argv)
     if a.cmd == "export":
         print(json.dumps(export(a.dfw, a.out)))
     else:
-        time_torch(a.dfw, a.inputs, a.out, a.rounds, a.per_round, a.cpu)
+        time_torch(a.dfw, a.inputs, a.out, a.rounds, a.per_round, a.cpu, a.serve)
     return 0
 
 
