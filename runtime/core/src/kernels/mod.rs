@@ -286,27 +286,47 @@ pub fn dense(
 /// kernel for its lanes on aarch64, else the safe packed loop. Used only
 /// inside [`dense_packed`], after its length checks.
 macro_rules! float_packed {
-    ($path:expr, $p:expr, $d:expr, $x:expr, $bias:expr, $y:expr,
+    ($path:expr, $p:expr, $d:expr, $x:expr, $bias:expr, $y:expr, $act:expr,
      $k512:ident, $k256:ident, $kneon:ident, $neon_lanes:literal) => {
         match ($path, $p.lanes()) {
             // SAFETY: `Kernels` proves the path is supported; `Packed::pack`
             // sized the data for its lanes; lengths checked in `dense_packed`.
+            // The x86 kernels finish each block in registers (count, act).
             #[cfg(target_arch = "x86_64")]
             (path, 16) if path.has_avx512() => unsafe {
-                x86::$k512($d, $p.shape().0, $p.shape().1, $x, $bias, $y)
+                Some(x86::$k512(
+                    $d,
+                    $p.shape().0,
+                    $p.shape().1,
+                    $x,
+                    $bias,
+                    $y,
+                    $act,
+                ))
             },
             #[cfg(target_arch = "x86_64")]
             (path, 8) if path == KernelPath::Avx2 || path.has_avx512() => unsafe {
-                x86::$k256($d, $p.shape().0, $p.shape().1, $x, $bias, $y)
+                Some(x86::$k256(
+                    $d,
+                    $p.shape().0,
+                    $p.shape().1,
+                    $x,
+                    $bias,
+                    $y,
+                    $act,
+                ))
             },
             // SAFETY: NEON is baseline on aarch64; as above for its lanes.
             #[cfg(target_arch = "aarch64")]
             (_, $neon_lanes) => unsafe {
-                neon::$kneon($d, $p.shape().0, $p.shape().1, $x, $bias, $y)
+                let _ = $act;
+                neon::$kneon($d, $p.shape().0, $p.shape().1, $x, $bias, $y);
+                None
             },
             _ => {
-                let _ = $d;
-                packed::dense_float_packed($p, $x, $bias, $y)
+                let _ = ($d, $act);
+                packed::dense_float_packed($p, $x, $bias, $y);
+                None
             }
         }
     };
@@ -327,9 +347,11 @@ pub fn dense_packed(
     dense_packed_act(kernels, p, Activation::Identity, x, bias, y, xq, words).map(|_| ())
 }
 
-/// [`dense_packed`], and where the kernel fuses them (int8 on AVX-512
-/// VNNI) the non-finite count and `act` in its epilogue: `Some(count)`
-/// when `act` was applied, `None` when the caller still has to.
+/// [`dense_packed`], and where the kernel fuses them (every packed x86
+/// kernel: f32, f16 and int8 on AVX2, AVX-512, VNNI and AMX) the non-finite
+/// count and `act` in its epilogue: `Some(count)` when `act` was applied,
+/// `None` when the caller still has to (NEON float and int8, the portable
+/// packed loops).
 #[allow(clippy::too_many_arguments)]
 fn dense_packed_act(
     kernels: Kernels,
@@ -347,32 +369,33 @@ fn dense_packed_act(
     check_len("dense output", y.len().min(rows), rows)?;
     let (x, y, bias) = (&x[..cols], &mut y[..rows], &bias[..rows]);
     let path = kernels.0;
-    let _ = act;
     match p.data() {
-        PackedData::F32(d) => float_packed!(
+        PackedData::F32(d) => Ok(float_packed!(
             path,
             p,
             d,
             x,
             bias,
             y,
+            act,
             dense_f32_packed_avx512,
             dense_f32_packed_avx2,
             dense_f32_packed_neon,
             4
-        ),
-        PackedData::F16(d) => float_packed!(
+        )),
+        PackedData::F16(d) => Ok(float_packed!(
             path,
             p,
             d,
             x,
             bias,
             y,
+            act,
             dense_f16_packed_avx512,
             dense_f16_packed_avx2,
             dense_f16_packed_neon,
             8
-        ),
+        )),
         PackedData::F16Mixed {
             wide,
             narrow,
@@ -382,11 +405,22 @@ fn dense_packed_act(
             // halves for 16 lanes; lengths checked above.
             #[cfg(target_arch = "x86_64")]
             path if path.has_avx512() => unsafe {
-                x86::dense_f16_mixed_avx512(wide, narrow, wide_blocks, rows, cols, x, bias, y)
+                Ok(Some(x86::dense_f16_mixed_avx512(
+                    wide,
+                    narrow,
+                    wide_blocks,
+                    rows,
+                    cols,
+                    x,
+                    bias,
+                    y,
+                    act,
+                )))
             },
             _ => {
                 let _ = (wide, narrow, wide_blocks);
-                packed::dense_float_packed(p, x, bias, y)
+                packed::dense_float_packed(p, x, bias, y);
+                Ok(None)
             }
         },
         PackedData::I8 {
@@ -450,9 +484,9 @@ fn dense_packed_act(
                     packed::dense_i8_packed(p, xq, s, bias, y)
                 }
             }
+            Ok(None)
         }
     }
-    Ok(None)
 }
 
 /// One layer: the packed kernel when the layer was packed at load, else

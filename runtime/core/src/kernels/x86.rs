@@ -485,8 +485,11 @@ dense_int8!(
 /// Generates a float kernel over the packed layout: `NB` row blocks at a
 /// time (four, then one), two accumulators per block (even and odd
 /// columns), the input broadcast; every column is one full vector load, so
-/// there is no column tail. `$epi` adds the bias and stores the block's
-/// valid rows (masked).
+/// there is no column tail. `$epi` adds the bias, counts the non-finite
+/// values, applies the activation in registers and stores the block's
+/// valid rows (masked), so the activation's arithmetic overlaps the next
+/// blocks' weight loads instead of running as passes over `y` after the
+/// layer.
 macro_rules! dense_float_packed {
     ($name:ident, $blocks:ident, $feat:literal, $t:ty, $lanes:literal, $vec:ty, $ld:ident,
      $set1:ident, $zero:ident, $fma:ident, $add:ident, $epi:ident) => {
@@ -523,7 +526,10 @@ macro_rules! dense_float_packed {
             a
         }
 
-        /// Dense layer on the packed layout (`kernels::packed`).
+        /// Dense layer on the packed layout (`kernels::packed`) followed by
+        /// `act`; returns the number of non-finite values before the
+        /// activation. Bit-identical to the layer, then
+        /// `kernels::count_nonfinite`, then `kernels::activate` (tested).
         ///
         /// # Safety
         /// The CPU supports the enabled features; `data` holds
@@ -537,38 +543,60 @@ macro_rules! dense_float_packed {
             x: &[f32],
             bias: &[f32],
             y: &mut [f32],
-        ) {
+            act: Activation,
+        ) -> u32 {
             let blocks = rows.div_ceil($lanes);
             let bs = cols * $lanes;
             let (wp, xp, bp, yp) = (data.as_ptr(), x.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
+            let mut nonfinite = 0;
             let mut b = 0;
             while b + 4 <= blocks {
                 let acc = $blocks::<4>(wp.add(b * bs), bs, cols, xp);
                 for (k, v) in acc.into_iter().enumerate() {
-                    $epi(v, bp, yp, (b + k) * $lanes, rows);
+                    nonfinite += $epi(v, bp, yp, (b + k) * $lanes, rows, act);
                 }
                 b += 4;
             }
             while b < blocks {
                 let [v] = $blocks::<1>(wp.add(b * bs), bs, cols, xp);
-                $epi(v, bp, yp, b * $lanes, rows);
+                nonfinite += $epi(v, bp, yp, b * $lanes, rows, act);
                 b += 1;
             }
+            nonfinite
         }
     };
 }
 
-/// `y[j0..] = acc + bias[j0..]` for the block's valid rows (at most 8).
+/// The float kernels' epilogue for a block of at most 8 rows: `v = acc +
+/// bias[j0..]`; the valid rows' non-finite values counted (the test of
+/// `preprocess::finite_bits`); `act` applied with [`activation::apply`]
+/// itself on the 8 lanes; the valid rows stored. Bit-identical to storing,
+/// then `kernels::count_nonfinite`, then `kernels::activate`.
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
-unsafe fn store_rows_ps256(acc: __m256, b: *const f32, y: *mut f32, j0: usize, rows: usize) {
+unsafe fn finish_rows_ps256(
+    acc: __m256,
+    b: *const f32,
+    y: *mut f32,
+    j0: usize,
+    rows: usize,
+    act: Activation,
+) -> u32 {
     let n = (rows - j0).min(8) as i32;
     let m = _mm256_cmpgt_epi32(
         _mm256_set1_epi32(n),
         _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
     );
     let v = _mm256_add_ps(acc, _mm256_maskload_ps(b.add(j0), m));
-    _mm256_maskstore_ps(y.add(j0), m, v);
+    let magnitude = _mm256_and_si256(_mm256_castps_si256(v), _mm256_set1_epi32(0x7FFF_FFFF));
+    let bad = _mm256_and_si256(
+        _mm256_cmpgt_epi32(magnitude, _mm256_set1_epi32(0x7F7F_FFFF)),
+        m,
+    );
+    let mut lanes: [f32; 8] = core::mem::transmute(v);
+    activation::apply(act, &mut lanes);
+    _mm256_maskstore_ps(y.add(j0), m, _mm256_loadu_ps(lanes.as_ptr()));
+    (_mm256_movemask_ps(_mm256_castsi256_ps(bad)) as u32).count_ones()
 }
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
@@ -581,13 +609,25 @@ unsafe fn set1_ps256(v: f32) -> __m256 {
 fn row_mask16(j0: usize, rows: usize) -> __mmask16 {
     (u32::MAX >> (32 - (rows - j0).min(16))) as __mmask16
 }
-/// `y[j0..] = acc + bias[j0..]` for the block's valid rows (at most 16).
+/// [`finish_rows_ps256`] for a block of at most 16 rows.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
-unsafe fn store_rows_ps512(acc: __m512, b: *const f32, y: *mut f32, j0: usize, rows: usize) {
+unsafe fn finish_rows_ps512(
+    acc: __m512,
+    b: *const f32,
+    y: *mut f32,
+    j0: usize,
+    rows: usize,
+    act: Activation,
+) -> u32 {
     let m = row_mask16(j0, rows);
     let v = _mm512_add_ps(acc, _mm512_maskz_loadu_ps(m, b.add(j0)));
-    _mm512_mask_storeu_ps(y.add(j0), m, v);
+    let magnitude = _mm512_and_si512(_mm512_castps_si512(v), _mm512_set1_epi32(0x7FFF_FFFF));
+    let bad = _mm512_mask_cmpge_epu32_mask(m, magnitude, _mm512_set1_epi32(0x7F80_0000));
+    let mut lanes: [f32; 16] = core::mem::transmute(v);
+    activation::apply(act, &mut lanes);
+    _mm512_mask_storeu_ps(y.add(j0), m, _mm512_loadu_ps(lanes.as_ptr()));
+    bad.count_ones()
 }
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
@@ -607,7 +647,7 @@ dense_float_packed!(
     zero_ps256,
     fma_ps256,
     add_ps256,
-    store_rows_ps256
+    finish_rows_ps256
 );
 dense_float_packed!(
     dense_f16_packed_avx2,
@@ -621,7 +661,7 @@ dense_float_packed!(
     zero_ps256,
     fma_ps256,
     add_ps256,
-    store_rows_ps256
+    finish_rows_ps256
 );
 dense_float_packed!(
     dense_f32_packed_avx512,
@@ -635,7 +675,7 @@ dense_float_packed!(
     zero_ps512,
     fma_ps512,
     add_ps512,
-    store_rows_ps512
+    finish_rows_ps512
 );
 dense_float_packed!(
     dense_f16_packed_avx512,
@@ -649,7 +689,7 @@ dense_float_packed!(
     zero_ps512,
     fma_ps512,
     add_ps512,
-    store_rows_ps512
+    finish_rows_ps512
 );
 
 /// Two widened (f32) and two f16 blocks of 16 rows in one pass over the
@@ -696,7 +736,9 @@ unsafe fn blocks_mixed_avx512(
 
 /// f16 dense layer on the half-widened layout (`kernels::packed`,
 /// `F16Mixed`): two wide and two f16 blocks at a time, then the blocks
-/// left one at a time with the f32 and f16 packed block loops.
+/// left one at a time with the f32 and f16 packed block loops; each block
+/// finished like the other float kernels (bias, non-finite count, `act`
+/// in registers: [`finish_rows_ps512`]). Returns the count.
 ///
 /// # Safety
 /// The CPU supports AVX-512 F and BW; `wide` holds `wide_blocks * 16 *
@@ -713,8 +755,10 @@ pub unsafe fn dense_f16_mixed_avx512(
     x: &[f32],
     bias: &[f32],
     y: &mut [f32],
-) {
+    act: Activation,
+) -> u32 {
     let narrow_blocks = rows.div_ceil(16) - wide_blocks;
+    let mut nonfinite = 0;
     let bs = cols * 16;
     let (wp, np, xp, bp, yp) = (
         wide.as_ptr(),
@@ -732,21 +776,22 @@ pub unsafe fn dense_f16_mixed_avx512(
             } else {
                 wide_blocks + n + k - 2
             };
-            store_rows_ps512(v, bp, yp, block * 16, rows);
+            nonfinite += finish_rows_ps512(v, bp, yp, block * 16, rows, act);
         }
         w += 2;
         n += 2;
     }
     while w < wide_blocks {
         let [v] = blocks_f32_avx512::<1>(wp.add(w * bs), bs, cols, xp);
-        store_rows_ps512(v, bp, yp, w * 16, rows);
+        nonfinite += finish_rows_ps512(v, bp, yp, w * 16, rows, act);
         w += 1;
     }
     while n < narrow_blocks {
         let [v] = blocks_f16_avx512::<1>(np.add(n * bs), bs, cols, xp);
-        store_rows_ps512(v, bp, yp, (wide_blocks + n) * 16, rows);
+        nonfinite += finish_rows_ps512(v, bp, yp, (wide_blocks + n) * 16, rows, act);
         n += 1;
     }
+    nonfinite
 }
 
 /// `NB` blocks of 16 rows: `(hi, lo)` sums of `vpdpbusd` over the column
