@@ -319,9 +319,15 @@ macro_rules! float_packed {
             // SAFETY: NEON is baseline on aarch64; as above for its lanes.
             #[cfg(target_arch = "aarch64")]
             (_, $neon_lanes) => unsafe {
-                let _ = $act;
-                neon::$kneon($d, $p.shape().0, $p.shape().1, $x, $bias, $y);
-                None
+                Some(neon::$kneon(
+                    $d,
+                    $p.shape().0,
+                    $p.shape().1,
+                    $x,
+                    $bias,
+                    $y,
+                    $act,
+                ))
             },
             _ => {
                 let _ = ($d, $act);
@@ -347,11 +353,11 @@ pub fn dense_packed(
     dense_packed_act(kernels, p, Activation::Identity, x, bias, y, xq, words).map(|_| ())
 }
 
-/// [`dense_packed`], and where the kernel fuses them (every packed x86
-/// kernel: f32, f16 and int8 on AVX2, AVX-512, VNNI and AMX) the non-finite
-/// count and `act` in its epilogue: `Some(count)` when `act` was applied,
-/// `None` when the caller still has to (NEON float and int8, the portable
-/// packed loops).
+/// [`dense_packed`], and where the kernel fuses them (every packed SIMD
+/// kernel: f32, f16 and int8 on AVX2, AVX-512, VNNI, AMX and NEON) the
+/// non-finite count and `act` in its epilogue: `Some(count)` when `act` was
+/// applied, `None` when the caller still has to (the portable packed
+/// loops).
 #[allow(clippy::too_many_arguments)]
 fn dense_packed_act(
     kernels: Kernels,
@@ -476,7 +482,10 @@ fn dense_packed_act(
                 #[cfg(target_arch = "aarch64")]
                 (_, 16) if neon::dotprod() => unsafe {
                     let s = neon::quantize_split_sdot(x, hi, lo);
-                    neon::dense_i8_packed_sdot(q, scales, rows, groups, hi, lo, s, bias, y);
+                    let n = neon::dense_i8_packed_sdot(
+                        q, scales, rows, groups, hi, lo, s, bias, y, act,
+                    );
+                    return Ok(Some(n));
                 },
                 _ => {
                     let _ = (q, row_sums, hi, lo);

@@ -13,9 +13,12 @@
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
+use super::activation;
 use super::matrix::MatRef;
 use super::numeric::requantize;
 use super::quantize;
+use crate::preprocess::finite_bits;
+use crate::weight_file::layout::Activation;
 use core::arch::aarch64::*;
 use core::sync::atomic::{AtomicU8, Ordering};
 use half::f16;
@@ -269,18 +272,47 @@ unsafe fn float_blocks<L: LoadBlock<V>, const NB: usize, const V: usize>(
     a
 }
 
-/// `y[j0..] = acc + bias[j0..]` for the valid rows of 4 (none when `j0 >=
-/// rows`).
+/// The epilogue of one block of at most 16 rows whose sums are in `v`
+/// (`n` of them valid): the valid rows' non-finite values counted (the
+/// test of `preprocess::finite_bits`), then `act` applied with
+/// [`activation::apply`] itself, then stored. Bit-identical to storing,
+/// then `kernels::count_nonfinite`, then `kernels::activate`.
 #[inline(always)]
-unsafe fn store_rows_f32(acc: float32x4_t, b: *const f32, y: *mut f32, j0: usize, rows: usize) {
-    let mut v = [0f32; 4];
-    vst1q_f32(v.as_mut_ptr(), acc);
-    for (r, &s) in v.iter().enumerate().take(rows.saturating_sub(j0).min(4)) {
-        *y.add(j0 + r) = s + *b.add(j0 + r);
+unsafe fn finish_rows(v: &mut [f32], y: *mut f32, act: Activation) -> u32 {
+    let bad = v.iter().map(|&x| (!finite_bits(x)) as u32).sum();
+    activation::apply(act, v);
+    for (r, &s) in v.iter().enumerate() {
+        *y.add(r) = s;
     }
+    bad
 }
 
-/// A packed float layer of `4 * V` lanes: `NB` blocks at a time, then one.
+/// `y[j0..] = act(acc + bias[j0..])` for the valid rows of the block's
+/// `4 * V` (at most 8; none when `j0 >= rows`), through [`finish_rows`];
+/// returns the non-finite count.
+#[inline(always)]
+unsafe fn finish_rows_f32<const V: usize>(
+    acc: [float32x4_t; V],
+    b: *const f32,
+    y: *mut f32,
+    j0: usize,
+    rows: usize,
+    act: Activation,
+) -> u32 {
+    let mut v = [0f32; 8];
+    for (k, s) in acc.into_iter().enumerate() {
+        vst1q_f32(v.as_mut_ptr().add(4 * k), s);
+    }
+    let n = rows.saturating_sub(j0).min(4 * V);
+    for (r, s) in v.iter_mut().enumerate().take(n) {
+        *s += *b.add(j0 + r);
+    }
+    finish_rows(&mut v[..n], y.add(j0), act)
+}
+
+/// A packed float layer of `4 * V` lanes: `NB` blocks at a time, then
+/// one; each block finished in the epilogue (bias, non-finite count,
+/// `act`: [`finish_rows_f32`]). Returns the count.
 #[inline(always)]
 unsafe fn dense_float_packed<L: LoadBlock<V>, const NB: usize, const V: usize>(
     wp: *const L::Elem,
@@ -289,33 +321,32 @@ unsafe fn dense_float_packed<L: LoadBlock<V>, const NB: usize, const V: usize>(
     x: &[f32],
     bias: &[f32],
     y: &mut [f32],
-) {
+    act: Activation,
+) -> u32 {
     let lanes = 4 * V;
     let blocks = rows.div_ceil(lanes);
     let bs = cols * lanes;
     let (xp, bp, yp) = (x.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
-    let store = |acc: [float32x4_t; V], j0: usize| {
-        for (v, s) in acc.into_iter().enumerate() {
-            store_rows_f32(s, bp, yp, j0 + 4 * v, rows);
-        }
-    };
+    let mut nonfinite = 0;
     let mut b = 0;
     while b + NB <= blocks {
         let acc = float_blocks::<L, NB, V>(wp.add(b * bs), bs, cols, xp);
         for (k, v) in acc.into_iter().enumerate() {
-            store(v, (b + k) * lanes);
+            nonfinite += finish_rows_f32(v, bp, yp, (b + k) * lanes, rows, act);
         }
         b += NB;
     }
     while b < blocks {
         let [v] = float_blocks::<L, 1, V>(wp.add(b * bs), bs, cols, xp);
-        store(v, b * lanes);
+        nonfinite += finish_rows_f32(v, bp, yp, b * lanes, rows, act);
         b += 1;
     }
+    nonfinite
 }
 
 /// f32 dense layer on the packed layout with 4 lanes: four blocks (16
-/// rows) at a time, then one.
+/// rows) at a time, then one; followed by `act` in the epilogue, returning
+/// the non-finite count before it.
 ///
 /// # Safety
 /// `data` holds `rows.div_ceil(4) * 4 * cols` values; `x` holds `cols`,
@@ -327,13 +358,15 @@ pub unsafe fn dense_f32_packed_neon(
     x: &[f32],
     bias: &[f32],
     y: &mut [f32],
-) {
-    dense_float_packed::<F32x4, 4, 1>(data.as_ptr(), rows, cols, x, bias, y)
+    act: Activation,
+) -> u32 {
+    dense_float_packed::<F32x4, 4, 1>(data.as_ptr(), rows, cols, x, bias, y, act)
 }
 
 /// f16 dense layer on the packed layout with 8 lanes (widened in
 /// registers): two blocks (16 rows) at a time, then one. Bit-identical to
-/// [`dense_f32_packed_neon`] on the widened weights.
+/// [`dense_f32_packed_neon`] on the widened weights (`act` and the count
+/// as there).
 ///
 /// # Safety
 /// `data` holds `rows.div_ceil(8) * 8 * cols` values; `x` holds `cols`,
@@ -345,8 +378,9 @@ pub unsafe fn dense_f16_packed_neon(
     x: &[f32],
     bias: &[f32],
     y: &mut [f32],
-) {
-    dense_float_packed::<F16x8, 2, 2>(data.as_ptr(), rows, cols, x, bias, y)
+    act: Activation,
+) -> u32 {
+    dense_float_packed::<F16x8, 2, 2>(data.as_ptr(), rows, cols, x, bias, y, act)
 }
 
 /// Whether the CPU has the Armv8.2 dot-product instructions (FEAT_DotProd,
@@ -520,7 +554,9 @@ macro_rules! sdot_group {
 /// shift and add, so it is the true sum modulo 2^32, and the true sum fits
 /// in i32 (`kernels::quantize`): the result equals the reference's i32 sum
 /// bit for bit, and [`requantize`] then rounds it like every int8 kernel.
-/// The stored row sums are not needed.
+/// The stored row sums are not needed. Each block is finished in the
+/// epilogue (requantize, non-finite count, `act`: [`finish_rows`]); returns
+/// the count.
 ///
 /// # Safety
 /// The CPU has FEAT_DotProd ([`dotprod`]); `q` holds `rows.div_ceil(16) *
@@ -538,8 +574,10 @@ pub unsafe fn dense_i8_packed_sdot(
     x_scale: f32,
     bias: &[f32],
     y: &mut [f32],
-) {
+    act: Activation,
+) -> u32 {
     let (hp, lp) = (hi.as_ptr().cast::<i8>(), lo.as_ptr().cast::<i8>());
+    let mut nonfinite = 0;
     let (sp, bp, yp) = (scales.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
     let full = groups / 4 * 4;
     for b in 0..rows.div_ceil(16) {
@@ -569,11 +607,15 @@ pub unsafe fn dense_i8_packed_sdot(
             vst1q_s32(acc.as_mut_ptr().add(4 * v), s);
         }
         let j0 = b * 16;
-        for (r, &a) in acc.iter().enumerate().take((rows - j0).min(16)) {
+        let n = (rows - j0).min(16);
+        let mut v = [0f32; 16];
+        for (r, (s, &a)) in v.iter_mut().zip(&acc).enumerate().take(n) {
             let j = j0 + r;
-            *yp.add(j) = requantize(a, *sp.add(j), x_scale, *bp.add(j));
+            *s = requantize(a, *sp.add(j), x_scale, *bp.add(j));
         }
+        nonfinite += finish_rows(&mut v[..n], yp.add(j0), act);
     }
+    nonfinite
 }
 
 /// FPCR bit FZ (flush single and double precision subnormals to zero, inputs
