@@ -27,7 +27,7 @@
 use dreamflow_bench::disturbances::{time_sample, Disturbances, SplitSamples};
 use dreamflow_bench::probes::{self, Peaks, Probe};
 use dreamflow_bench::{
-    cpu_model, pin_to_cpu, svg, us, weight_bytes_per_tick, write_section, Stats,
+    cpu_model, macs_per_tick, pin_to_cpu, svg, us, weight_bytes_per_tick, write_section, Stats,
 };
 use dreamflow_core::{Dtype, KernelPath, Policy, WeightFile};
 use dreamflow_testkit::fixture::{paper_spec, FloatModel, InputGen};
@@ -541,7 +541,7 @@ fn main() {
         .collect();
     // The f32 policy's packed arena (files[0] is f32): its weights, each read at least once a tick.
     let unique_f32 = Policy::arena_len_for(&files[0], path).unwrap();
-    let macs = cfg.macs_per_tick();
+    let macs = macs_per_tick(&f32_policy);
     let dtype_ix = |d: Dtype| dtypes.iter().position(|&x| x == d).unwrap();
     let bw_floor = |d: Dtype| bytes[dtype_ix(d)] as f64 / bw.rate;
     let compute_floor = |d: Dtype| match d {
@@ -557,7 +557,7 @@ fn main() {
     let mut t = String::new();
     t.push_str(&format!(
         "Full tick at batch 1 on the seeded paper-size fixture (`FloatModel::seeded(paper_spec(1), 1)`, \
-         {macs} multiply-adds), the 16 inputs of `benches/tick.rs` cycled, one thread, {pin}. \
+         {macs} multiply-adds executed), the 16 inputs of `benches/tick.rs` cycled, one thread, {pin}. \
          Rust configurations: {} ticks each in {ROUNDS} interleaved rounds in one process; \
          PyTorch: the same inputs, its two configurations interleaved in its own process, one of its {ROUNDS} rounds after each Rust round \
          ({rust_secs:.0} s for all rounds with the probes), \

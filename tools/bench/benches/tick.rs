@@ -9,7 +9,9 @@
 //! (`DREAMFLOW_BENCH_TICKS=N` changes the samples per configuration).
 
 use dreamflow_bench::disturbances::{time_sample, Disturbances, SplitSamples};
-use dreamflow_bench::{cpu_model, pin_to_cpu, us, weight_bytes_per_tick, write_section, Stats};
+use dreamflow_bench::{
+    cpu_model, macs_per_tick, pin_to_cpu, us, weight_bytes_per_tick, write_section, Stats,
+};
 use dreamflow_core::{Dtype, KernelPath, Policy, WeightFile};
 use dreamflow_testkit::fixture::{paper_spec, FloatModel, InputGen};
 use dreamflow_testkit::AlignedBuf;
@@ -153,7 +155,7 @@ fn main() {
         .collect();
     let ref_stats = Stats::of(&mut ref_samples);
 
-    let macs = cfg.macs_per_tick();
+    let macs = macs_per_tick(&configs[0].policy);
     let bytes: Vec<u64> = configs
         .iter()
         .map(|c| weight_bytes_per_tick(&c.policy))
@@ -183,7 +185,7 @@ fn main() {
     let mut table = String::new();
     table.push_str(&format!(
         "Full tick at the paper's sizes ({macs} multiply-adds: map 30x20, latent 128, context 32, \
-         history 10x14, CFM 161-256-256-128 x K=10, actor 160-256-128-3), seeded test-fixture \
+         history 10x14, CFM 161-256-256-128 x K=10 with its 32 context columns once a tick, actor 160-256-128-3), seeded test-fixture \
          weights, {} ticks per configuration in {ROUNDS} interleaved rounds, {pin}.\n\n\
          CPU: {}.\n\n\
          Command: `cargo bench -p dreamflow-bench --bench tick`\n\n\

@@ -1,8 +1,9 @@
 //! # dreamflow-bench
 //!
 //! Shared pieces of the benchmarks: latency statistics, CPU pinning, the
-//! weight bytes a tick reads, the section writer for `docs/benchmarks.md`,
-//! machine probes ([`probes`]) and the latency picture ([`svg`]).
+//! weights and bytes a tick reads, the section writer for `docs/benchmarks.md`,
+//! machine probes ([`probes`]), the per-sample interrupt counters
+//! ([`disturbances`]) and the latency picture ([`svg`]).
 //! Benchmarks time; tests count.
 
 pub mod disturbances;
@@ -96,29 +97,46 @@ pub fn cpu_model() -> String {
         .unwrap_or_else(|| std::env::consts::ARCH.to_string())
 }
 
-/// Bytes of weights one tick reads (the CFM's K times).
+/// Bytes of weights one tick reads: every layer once, the CFM's K times,
+/// except the context columns of the CFM's first layer, which the tick
+/// multiplies once (`W_c c` before the Euler steps, `Policy::predict`).
+/// The tau columns count K times (as the `W_tau` column or, packed, the
+/// tau table's row of the same size).
 pub fn weight_bytes_per_tick(p: &Policy<'_>) -> u64 {
+    weights_per_tick(p, true)
+}
+
+/// Multiply-adds one tick executes: one per weight read
+/// ([`weight_bytes_per_tick`] in weights, not bytes). Fewer than
+/// `ModelConfig::macs_per_tick`, which counts the CFM's first layer whole
+/// on every step.
+pub fn macs_per_tick(p: &Policy<'_>) -> u64 {
+    weights_per_tick(p, false)
+}
+
+/// Weights (or their bytes) one tick reads.
+fn weights_per_tick(p: &Policy<'_>, bytes: bool) -> u64 {
+    let k = p.config().cfm_steps as u64;
+    let cd = p.config().context_dim as u64;
     let mut total = 0u64;
     for id in NetworkId::ALL {
-        let net: u64 = p
-            .network(id)
-            .layers
-            .iter()
-            .map(|l| {
-                let (r, c) = l.weights.shape();
-                let size = match l.weights {
-                    Weights::F32(_) => 4,
-                    Weights::F16(_) => 2,
-                    Weights::I8 { .. } => 1,
+        for (i, l) in p.network(id).layers.iter().enumerate() {
+            let (r, c) = l.weights.shape();
+            let (r, c) = (r as u64, c as u64);
+            let size = match (bytes, &l.weights) {
+                (false, _) => 1,
+                (true, Weights::F32(_)) => 4,
+                (true, Weights::F16(_)) => 2,
+                (true, Weights::I8 { .. }) => 1,
+            };
+            total += size
+                * r
+                * match (id, i) {
+                    (NetworkId::Cfm, 0) => (c - cd) * k + cd,
+                    (NetworkId::Cfm, _) => c * k,
+                    _ => c,
                 };
-                (r * c * size) as u64
-            })
-            .sum();
-        total += if id == NetworkId::Cfm {
-            net * p.config().cfm_steps as u64
-        } else {
-            net
-        };
+        }
     }
     total
 }
