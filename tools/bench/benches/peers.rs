@@ -453,16 +453,8 @@ fn main() {
         }
     }
     // Interrupts and context switches on this thread, counted per sample.
-    let counters = Disturbances::open();
-    let counted = counters.is_ok();
-    let counted_text = match &counters {
-        Ok(d) => format!(
-            "Undisturbed: the samples during which none of these per-thread counters moved: {}.",
-            d.names().join(", ")
-        ),
-        Err(e) => format!("Undisturbed: not measured (the counters could not be opened: {e})."),
-    };
-    let mut counters = counters.ok();
+    let (mut counters, counted_text) = Disturbances::open_described();
+    let counted = counters.is_some();
     // PyTorch in its own process, one of its rounds after each of ours.
     println!("starting PyTorch ({ROUNDS} rounds x {per_round} ticks per configuration, between the Rust rounds) ...");
     let mut torch = Torch::start(

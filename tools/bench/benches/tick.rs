@@ -115,15 +115,7 @@ fn main() {
         }
     }
     // Interrupts and context switches on this thread, counted per sample.
-    let counters = Disturbances::open();
-    let counted = match &counters {
-        Ok(d) => format!(
-            "Undisturbed: the samples during which none of these counters moved: {}.",
-            d.names().join(", ")
-        ),
-        Err(e) => format!("Undisturbed: not measured (the counters could not be opened: {e})."),
-    };
-    let mut counters = counters.ok();
+    let (mut counters, counted) = Disturbances::open_described();
     // Interleave: every round runs each configuration for `per_round` ticks.
     for _ in 0..ROUNDS {
         for c in configs.iter_mut() {

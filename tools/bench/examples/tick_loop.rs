@@ -42,7 +42,10 @@ fn main() {
     let mut gen = InputGen::new(5);
     let (map, obs) = (gen.height_map(cfg.map.cells(), 0.2), gen.obs(cfg.obs_dim));
     p.reset_history(&obs).expect("sizes");
-    let mut counters = Disturbances::open().map_err(|e| eprintln!("{e}")).ok();
+    let (mut counters, counted) = Disturbances::open_described();
+    if counters.is_none() {
+        eprintln!("{counted}");
+    }
     let mut ticks = SplitSamples::default();
     let end = Instant::now() + Duration::from_secs_f64(secs);
     while Instant::now() < end {

@@ -91,6 +91,25 @@ impl Disturbances {
         Ok(d)
     }
 
+    /// [`Self::open`], and one sentence for a benchmark's report saying
+    /// what "undisturbed" means in it (the counters), or why it is not
+    /// measured.
+    pub fn open_described() -> (Option<Self>, String) {
+        match Self::open() {
+            Ok(d) => {
+                let text = format!(
+                    "Undisturbed: the samples during which none of these per-thread counters moved: {}.",
+                    d.names().join(", ")
+                );
+                (Some(d), text)
+            }
+            Err(e) => (
+                None,
+                format!("Undisturbed: not measured (the counters could not be opened: {e})."),
+            ),
+        }
+    }
+
     fn add(&mut self, type_: u32, config: u64) -> io::Result<()> {
         let attr = PerfEventAttr {
             type_,

@@ -287,55 +287,30 @@ pub fn dense(
 /// inside [`dense_packed`], after its length checks.
 macro_rules! float_packed {
     ($path:expr, $p:expr, $d:expr, $x:expr, $bias:expr, $y:expr, $act:expr,
-     $k512:ident, $k256:ident, $kneon:ident, $neon_lanes:literal) => {
+     $k512:ident, $k256:ident, $kneon:ident, $neon_lanes:literal) => {{
+        let (rows, cols) = $p.shape();
         match ($path, $p.lanes()) {
             // SAFETY: `Kernels` proves the path is supported; `Packed::pack`
             // sized the data for its lanes; lengths checked in `dense_packed`.
-            // The x86 kernels finish each block in registers (count, act).
+            // The SIMD kernels finish each block in registers (count, act).
             #[cfg(target_arch = "x86_64")]
             (path, 16) if path.has_avx512() => unsafe {
-                Some(x86::$k512(
-                    $d,
-                    $p.shape().0,
-                    $p.shape().1,
-                    $x,
-                    $bias,
-                    $y,
-                    $act,
-                ))
+                Some(x86::$k512($d, rows, cols, $x, $bias, $y, $act))
             },
             #[cfg(target_arch = "x86_64")]
             (path, 8) if path == KernelPath::Avx2 || path.has_avx512() => unsafe {
-                Some(x86::$k256(
-                    $d,
-                    $p.shape().0,
-                    $p.shape().1,
-                    $x,
-                    $bias,
-                    $y,
-                    $act,
-                ))
+                Some(x86::$k256($d, rows, cols, $x, $bias, $y, $act))
             },
             // SAFETY: NEON is baseline on aarch64; as above for its lanes.
             #[cfg(target_arch = "aarch64")]
-            (_, $neon_lanes) => unsafe {
-                Some(neon::$kneon(
-                    $d,
-                    $p.shape().0,
-                    $p.shape().1,
-                    $x,
-                    $bias,
-                    $y,
-                    $act,
-                ))
-            },
+            (_, $neon_lanes) => unsafe { Some(neon::$kneon($d, rows, cols, $x, $bias, $y, $act)) },
             _ => {
-                let _ = ($d, $act);
+                let _ = ($d, $act, rows, cols);
                 packed::dense_float_packed($p, $x, $bias, $y);
                 None
             }
         }
-    };
+    }};
 }
 
 /// `y = W x + bias` on a layer packed at load ([`packed`]). int8 layers
