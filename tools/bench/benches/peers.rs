@@ -34,6 +34,7 @@ use dreamflow_testkit::fixture::{paper_spec, FloatModel, InputGen};
 use dreamflow_testkit::{reference, AlignedBuf};
 use std::hint::black_box;
 use std::io::{BufRead, BufReader, Write};
+use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -869,6 +870,23 @@ fn max_diff(got: &[[f32; 3]], want: &[[f64; 3]]) -> f64 {
         )
 }
 
+/// How long `peers.py torch --serve` may take to load, trace and warm up.
+const READY_TIMEOUT: Duration = Duration::from_secs(600);
+/// How long one PyTorch round may take (a round is about 1 s here).
+const ROUND_TIMEOUT: Duration = Duration::from_secs(300);
+
+/// Whether `r`'s pipe has data (or has closed) within `timeout`.
+fn readable_within(r: &BufReader<ChildStdout>, timeout: Duration) -> bool {
+    let mut p = libc::pollfd {
+        fd: r.get_ref().as_raw_fd(),
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
+    // SAFETY: one valid pollfd, owned by this frame, for the call's length.
+    unsafe { libc::poll(&mut p, 1, ms) > 0 }
+}
+
 /// PyTorch eager and TorchScript in their own process (`peers.py torch
 /// --serve`) on the same inputs, driven round by round between the Rust
 /// rounds so that both meet the same machine.
@@ -949,23 +967,39 @@ impl Torch {
             out_file,
             err_file,
         };
-        t.expect("ready")?;
+        t.expect("ready", READY_TIMEOUT)?;
         Ok(t)
     }
 
-    /// Reads the next line; it must be `want`.
-    fn expect(&mut self, want: &str) -> Result<(), String> {
+    /// Reads the next line within `timeout`; it must be `want`. On anything
+    /// else (another line, end of output, an error, the timeout) the
+    /// process is killed and the error names what came and the last lines
+    /// of its stderr.
+    fn expect(&mut self, want: &str, timeout: Duration) -> Result<(), String> {
         let mut line = String::new();
-        match self.stdout.read_line(&mut line) {
-            Ok(n) if n > 0 && line.trim() == want => Ok(()),
+        let got = if self.stdout.buffer().is_empty() && !readable_within(&self.stdout, timeout) {
+            Err(format!("nothing within {} s", timeout.as_secs()))
+        } else {
+            self.stdout
+                .read_line(&mut line)
+                .map_err(|e| e.to_string())
+                .map(|n| {
+                    if n == 0 {
+                        "end of output".into()
+                    } else {
+                        line.trim().to_string()
+                    }
+                })
+        };
+        match got {
+            Ok(l) if l == want => Ok(()),
             r => {
                 let _ = self.child.kill();
                 let _ = self.child.wait();
                 let err = std::fs::read_to_string(&self.err_file).unwrap_or_default();
                 let last: Vec<&str> = err.lines().rev().take(3).collect();
                 Err(format!(
-                    "peers.py torch: expected '{want}', got {:?} ({})",
-                    r.map(|_| line.trim().to_string()),
+                    "peers.py torch: expected '{want}', got {r:?} ({})",
                     last.join(" | ")
                 ))
             }
@@ -977,7 +1011,7 @@ impl Torch {
         writeln!(self.stdin, "round")
             .and_then(|_| self.stdin.flush())
             .map_err(|e| format!("peers.py torch: {e}"))?;
-        self.expect("done")
+        self.expect("done", ROUND_TIMEOUT)
     }
 
     /// Ends the process and parses its samples and the actions of the
