@@ -496,10 +496,10 @@ pub fn dense_layer(
 /// the number of non-finite values in `W x + bias` (before the activation,
 /// as [`count_nonfinite`] counts them). Results are bit-identical to
 /// [`dense_layer`], then [`count_nonfinite`], then [`activate`]: the packed
-/// int8 kernel on AVX-512 VNNI does both in its epilogue, on each group of
-/// row blocks just stored (still in L1, and the activation's arithmetic
-/// overlaps the next blocks' weight loads), with [`activation::apply`]
-/// itself; every other kernel runs the three passes.
+/// SIMD kernels (x86 and NEON, every dtype) do both in each row block's
+/// epilogue, in registers, with [`activation::apply`] itself, so the
+/// activation's arithmetic overlaps the next blocks' weight loads; the
+/// file-layout kernels and the portable packed loops run the three passes.
 #[allow(clippy::too_many_arguments)]
 pub fn dense_layer_act(
     kernels: Kernels,

@@ -492,6 +492,28 @@ fn quantize_split_cases(mut check: impl FnMut(&[f32], &str)) {
     }
 }
 
+/// `fused` (quantize and split in one pass) against [`quantize::quantize`]
+/// then `split` (two passes), bit for bit, scale and words, on every case
+/// of [`quantize_split_cases`]; `extra` padding words past `len / 4` must
+/// come out as the two passes leave them.
+fn check_fused_split(
+    extra: usize,
+    split: fn(&[i16], &mut [u32], &mut [u32]),
+    fused: impl Fn(&[f32], &mut [u32], &mut [u32]) -> f32,
+) {
+    quantize_split_cases(|x, what| {
+        let g = x.len().div_ceil(4) + extra;
+        let mut xq = vec![0i16; x.len()];
+        let (mut h0, mut l0) = (vec![0u32; g], vec![0u32; g]);
+        let (mut h1, mut l1) = (vec![7u32; g], vec![7u32; g]);
+        let s0 = quantize::quantize(x, &mut xq);
+        split(&xq, &mut h0, &mut l0);
+        let s1 = fused(x, &mut h1, &mut l1);
+        assert_eq!(s0.to_bits(), s1.to_bits(), "scale, {what}");
+        assert_eq!((h0, l0), (h1, l1), "{what}");
+    });
+}
+
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn quantize_split_fused_matches_two_passes() {
@@ -499,17 +521,9 @@ fn quantize_split_fused_matches_two_passes() {
         std::eprintln!("SKIP: AVX-512 not supported on this CPU");
         return;
     }
-    quantize_split_cases(|x, what| {
-        let g = x.len().div_ceil(4);
-        let mut xq = vec![0i16; x.len()];
-        let (mut h0, mut l0) = (vec![0u32; g], vec![0u32; g]);
-        let (mut h1, mut l1) = (vec![7u32; g], vec![7u32; g]);
-        let s0 = quantize::quantize(x, &mut xq);
-        packed::split_codes(&xq, &mut h0, &mut l0);
-        // SAFETY: AVX-512 checked above; the word slices hold g values.
-        let s1 = unsafe { x86::quantize_split_avx512(x, &mut h1, &mut l1) };
-        assert_eq!(s0.to_bits(), s1.to_bits(), "scale, {what}");
-        assert_eq!((h0, l0), (h1, l1), "{what}");
+    // SAFETY: AVX-512 checked above; the word slices hold len / 4 values.
+    check_fused_split(0, packed::split_codes, |x, h, l| unsafe {
+        x86::quantize_split_avx512(x, h, l)
     });
 }
 
@@ -519,17 +533,9 @@ fn quantize_split_fused_matches_two_passes() {
 #[cfg(target_arch = "aarch64")]
 #[test]
 fn quantize_split_sdot_matches_two_passes() {
-    quantize_split_cases(|x, what| {
-        let g = x.len().div_ceil(4) + 2;
-        let mut xq = vec![0i16; x.len()];
-        let (mut h0, mut l0) = (vec![0u32; g], vec![0u32; g]);
-        let (mut h1, mut l1) = (vec![7u32; g], vec![7u32; g]);
-        let s0 = quantize::quantize(x, &mut xq);
-        neon::split_codes_sdot(&xq, &mut h0, &mut l0);
-        // SAFETY: the word slices hold more than x.len() / 4 values.
-        let s1 = unsafe { neon::quantize_split_sdot(x, &mut h1, &mut l1) };
-        assert_eq!(s0.to_bits(), s1.to_bits(), "scale, {what}");
-        assert_eq!((h0, l0), (h1, l1), "{what}");
+    // SAFETY: the word slices hold more than len / 4 values.
+    check_fused_split(2, neon::split_codes_sdot, |x, h, l| unsafe {
+        neon::quantize_split_sdot(x, h, l)
     });
 }
 
