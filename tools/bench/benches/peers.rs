@@ -251,16 +251,12 @@ fn row(
     who: Who,
     dtype: Dtype,
     subnormal: bool,
-    samples: SplitSamples,
+    mut samples: SplitSamples,
     counted: bool,
     err: f64,
 ) -> Row {
-    let SplitSamples {
-        all: mut samples,
-        mut quiet,
-    } = samples;
-    let quiet = (counted && !quiet.is_empty())
-        .then(|| (Stats::of(&mut quiet), samples.len() - quiet.len()));
+    let quiet = samples.quiet_stats(counted);
+    let mut samples = samples.all;
     let stats = Stats::of(&mut samples);
     let stalls = samples
         .iter()

@@ -153,17 +153,9 @@ fn main() {
         .map(|c| weight_bytes_per_tick(&c.policy))
         .collect();
     let stage_table = stage_breakdown(&files, &dtypes, &inputs, per_round * ROUNDS / 4);
-    let quiet: Vec<(Stats, usize)> = configs
+    let quiet: Vec<Option<(Stats, usize)>> = configs
         .iter_mut()
-        .map(|c| {
-            // Every sample disturbed (never seen): the tail of all of them.
-            let q = if c.samples.quiet.is_empty() {
-                Stats::of(&mut c.samples.all)
-            } else {
-                Stats::of(&mut c.samples.quiet)
-            };
-            (q, c.samples.disturbed())
-        })
+        .map(|c| c.samples.quiet_stats(counters.is_some()))
         .collect();
     let stats: Vec<(Dtype, KernelPath, bool, Stats)> = configs
         .iter_mut()
@@ -187,7 +179,7 @@ fn main() {
         per_round * ROUNDS,
         cpu_model()
     ));
-    for (((dtype, path, subnormal, s), b), (q, disturbed)) in stats.iter().zip(&bytes).zip(&quiet) {
+    for (((dtype, path, subnormal, s), b), q) in stats.iter().zip(&bytes).zip(&quiet) {
         let kernels = if *subnormal {
             let ordinary = stats
                 .iter()
@@ -202,16 +194,19 @@ fn main() {
             path.name().to_string()
         };
         table.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} ({:.2}x median) | {} | {:.1} | {:.2} MB | {:.1} | {:.2}x |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.2} MB | {:.1} | {:.2}x |\n",
             dtype.name(),
             kernels,
             us(s.median),
             us(s.p99),
             us(s.max),
             us(s.mean),
-            us(q.p99),
-            q.p99.as_secs_f64() / s.median.as_secs_f64(),
-            disturbed,
+            q.map_or("not counted".into(), |(q, _)| format!(
+                "{} ({:.2}x median)",
+                us(q.p99),
+                q.p99.as_secs_f64() / s.median.as_secs_f64()
+            )),
+            q.map_or("not counted".into(), |(_, n)| n.to_string()),
             macs as f64 / s.median.as_secs_f64() / 1e9,
             *b as f64 / 1e6,
             *b as f64 / s.median.as_secs_f64() / 1e9,

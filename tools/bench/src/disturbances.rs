@@ -183,7 +183,8 @@ pub struct SplitSamples {
     /// Every sample.
     pub all: Vec<std::time::Duration>,
     /// The samples during which no interrupt or context switch was counted
-    /// (equal to `all` where the counters could not be opened).
+    /// (equal to `all` where the counters could not be opened: see
+    /// [`Self::quiet_stats`]).
     pub quiet: Vec<std::time::Duration>,
 }
 
@@ -199,6 +200,14 @@ impl SplitSamples {
     /// Samples during which something was counted.
     pub fn disturbed(&self) -> usize {
         self.all.len() - self.quiet.len()
+    }
+
+    /// Statistics of the undisturbed samples and the disturbed count, when
+    /// the counters ran (`counted`) and left any sample undisturbed; `None`
+    /// otherwise, so no tail of all samples is reported as undisturbed.
+    pub fn quiet_stats(&mut self, counted: bool) -> Option<(crate::Stats, usize)> {
+        let disturbed = self.disturbed();
+        (counted && !self.quiet.is_empty()).then(|| (crate::Stats::of(&mut self.quiet), disturbed))
     }
 }
 
