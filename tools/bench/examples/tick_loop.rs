@@ -56,12 +56,18 @@ fn main() {
     let disturbed = ticks.disturbed();
     let tick = median_us(&mut ticks.all);
     let p99 = ticks.all[n * 99 / 100].as_secs_f64() * 1e6;
+    // The tail of the undisturbed samples only where the counters counted
+    // them; otherwise it would be the tail of all samples, mislabelled.
     let q = ticks.quiet.len();
-    let quiet_p99 = if q > 0 {
+    let undisturbed = if counters.is_some() && q > 0 {
         median_us(&mut ticks.quiet);
-        ticks.quiet[q * 99 / 100].as_secs_f64() * 1e6
+        let quiet_p99 = ticks.quiet[q * 99 / 100].as_secs_f64() * 1e6;
+        format!(
+            "undisturbed p99 {quiet_p99:.1} us ({:.2}x; {disturbed} ticks disturbed)",
+            quiet_p99 / tick
+        )
     } else {
-        f64::NAN
+        "undisturbed p99 not counted".to_string()
     };
     let (ld, cd) = (cfg.latent_dim, cfg.context_dim);
     let mut cond = vec![0f32; cfg.map.cells()];
@@ -89,11 +95,10 @@ fn main() {
         .map(|v| format!("{:.2}", median_us(v)))
         .collect();
     println!(
-        "{} {}: tick median {tick:.2} us, p99 {p99:.1} us ({:.2}x; {n} ticks), undisturbed p99 {quiet_p99:.1} us ({:.2}x; {disturbed} ticks disturbed) | encode / context / predict / act medians {} us",
+        "{} {}: tick median {tick:.2} us, p99 {p99:.1} us ({:.2}x; {n} ticks), {undisturbed} | encode / context / predict / act medians {} us",
         dtype.name(),
         path.name(),
         p99 / tick,
-        quiet_p99 / tick,
         s.join(" / ")
     );
 }

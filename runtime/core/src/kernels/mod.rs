@@ -410,19 +410,32 @@ fn dense_packed_act(
             row_sums,
         } => {
             let groups = p.groups();
+            let n_words = p.code_words();
             check_len("int8 scratch", xq.len().min(cols), cols)?;
-            check_len("int8 code words", words.len().min(2 * groups), 2 * groups)?;
+            check_len("int8 code words", words.len().min(n_words), n_words)?;
             check_len("int8 scales", scales.len().min(rows), rows)?;
             let xq = &mut xq[..cols];
-            let (hi, lo) = words[..2 * groups].split_at_mut(groups);
+            let words = &mut words[..n_words];
             match (path, p.lanes()) {
+                // SAFETY: `Kernels` proves AVX2 (every AVX-512 path has it);
+                // `Packed::pack` sized `q` for 8 lanes and `groups` column
+                // pairs; `words` holds the `groups` code words; lengths
+                // checked above.
+                #[cfg(target_arch = "x86_64")]
+                (path, 8) if path == KernelPath::Avx2 || path.has_avx512() => unsafe {
+                    let s = x86::quantize_pairs_avx2(x, words);
+                    let n =
+                        x86::dense_i8_packed_avx2(q, scales, rows, groups, words, s, bias, y, act);
+                    return Ok(Some(n));
+                },
                 // SAFETY: `Kernels` proves AMX (permission granted) and
                 // VNNI; the layout has whole 16-group chunks; `Packed::pack`
                 // sized `q` and `row_sums` for them; the `2 * groups` words
-                // are `words[..2 * groups]`, the low ones `4 * groups`
-                // bytes after the high ones; lengths checked above.
+                // are `words`, the low ones `4 * groups` bytes after the
+                // high ones; lengths checked above.
                 #[cfg(target_arch = "x86_64")]
                 (KernelPath::AmxInt8, 16) if groups.is_multiple_of(amx::GROUPS_PER_CHUNK) => unsafe {
+                    let (hi, lo) = words.split_at_mut(groups);
                     let s = x86::quantize_split_avx512(x, hi, lo);
                     let n = amx::dense_i8_packed_amx(
                         q,
@@ -444,6 +457,7 @@ fn dense_packed_act(
                 // pass.
                 #[cfg(target_arch = "x86_64")]
                 (path, 16) if path.has_vnni() => unsafe {
+                    let (hi, lo) = words.split_at_mut(groups);
                     let s = x86::quantize_split_avx512(x, hi, lo);
                     let n = x86::dense_i8_packed_vnni(
                         q, row_sums, scales, rows, groups, hi, lo, s, bias, y, act,
@@ -456,6 +470,7 @@ fn dense_packed_act(
                 // Quantizing and splitting the codes are one pass.
                 #[cfg(target_arch = "aarch64")]
                 (_, 16) if neon::dotprod() => unsafe {
+                    let (hi, lo) = words.split_at_mut(groups);
                     let s = neon::quantize_split_sdot(x, hi, lo);
                     let n = neon::dense_i8_packed_sdot(
                         q, scales, rows, groups, hi, lo, s, bias, y, act,
@@ -463,7 +478,7 @@ fn dense_packed_act(
                     return Ok(Some(n));
                 },
                 _ => {
-                    let _ = (q, row_sums, hi, lo);
+                    let _ = (q, row_sums, words);
                     let s = quantize_for(path, x, xq);
                     packed::dense_i8_packed(p, xq, s, bias, y)
                 }

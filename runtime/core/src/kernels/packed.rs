@@ -33,6 +33,15 @@
 //!   count per block padded to a multiple of 16 (64 columns, zero
 //!   weights), so that 16 groups of a block are one 1 KiB tile
 //!   (`kernels::amx`).
+//! - **int8 pairs for `vpmaddwd`** (AVX2, and plain AVX-512, which runs the
+//!   AVX2 kernel; `lanes` = 8): columns in pairs (the last zero-padded);
+//!   block `b`, pair `g` is 16 bytes, lane `r` holding `W[b*8 + r][2g ..
+//!   2g + 2]`. The kernel widens them to i16 in registers (`vpmovsxbw`)
+//!   and multiplies by the two 15-bit codes of the pair broadcast as one
+//!   word: exact i32 sums, no offset, no horizontal sums. On CPUs whose
+//!   only int8 multiply is `vpmaddwd` / `vpmaddubsw` this is the exact
+//!   choice: `vpmaddubsw` saturates its i16 pair sums for 15-bit codes
+//!   (see `docs/inference-core.md`).
 //!
 //! The plain twins of the packed kernels are the reference kernels on the
 //! unpacked view (the property suite compares them); the safe loops here
@@ -46,8 +55,10 @@ use half::f16;
 
 /// Alignment of every arena chunk (a cache line, one AVX-512 vector).
 pub const ALIGN: usize = 64;
-/// Columns per `vpdpbusd` group.
+/// Columns per `vpdpbusd` / `sdot` / AMX group.
 pub const I8_GROUP: usize = 4;
+/// Columns per group of the `vpmaddwd` pair layout (8 lanes).
+pub const I8_PAIR: usize = 2;
 /// Offset that makes the 15-bit activation codes non-negative:
 /// `u = xq + 16384` lies in `1..=32767`.
 pub const CODE_OFFSET: i32 = 16384;
@@ -107,6 +118,7 @@ pub fn lanes_for(path: KernelPath, w: &Weights<'_>) -> Option<usize> {
         (p, Weights::F32(_) | Weights::F16(_)) if p.has_avx512() => Some(16),
         (KernelPath::Avx2, Weights::F32(_) | Weights::F16(_)) => Some(8),
         (p, Weights::I8 { .. }) if p.has_vnni() => Some(16),
+        (KernelPath::Avx2 | KernelPath::Avx512, Weights::I8 { .. }) => Some(8),
         (KernelPath::Neon, Weights::F32(_)) => Some(4),
         (KernelPath::Neon, Weights::F16(_)) => Some(8),
         (KernelPath::Neon, Weights::I8 { .. }) if neon_sdot() => Some(16),
@@ -128,10 +140,21 @@ pub fn mixed_f16(path: KernelPath) -> bool {
     path.has_avx512()
 }
 
-/// Column groups of 4 an int8 layer of `cols` columns stores per block on
-/// `path`: `cols / 4` rounded up, and on AMX up to a multiple of 16.
-pub fn i8_groups(path: KernelPath, cols: usize) -> usize {
-    let groups = cols.div_ceil(I8_GROUP);
+/// Columns per group of an int8 layer packed in `lanes` lanes: pairs in
+/// the 8-lane `vpmaddwd` layout, else [`I8_GROUP`].
+pub fn i8_group(lanes: usize) -> usize {
+    if lanes == 8 {
+        I8_PAIR
+    } else {
+        I8_GROUP
+    }
+}
+
+/// Column groups an int8 layer of `cols` columns stores per block on
+/// `path` in `lanes` lanes: `cols / i8_group(lanes)` rounded up, and on
+/// AMX up to a multiple of 16.
+pub fn i8_groups(path: KernelPath, lanes: usize, cols: usize) -> usize {
+    let groups = cols.div_ceil(i8_group(lanes));
     match path {
         KernelPath::AmxInt8 => groups.div_ceil(16) * 16,
         _ => groups,
@@ -198,7 +221,7 @@ impl<'a> Packed<'a> {
             }
             Weights::F16(_) => chunk_bytes::<f16>(padded * cols),
             Weights::I8 { .. } => {
-                chunk_bytes::<i8>(padded * i8_groups(path, cols) * I8_GROUP)
+                chunk_bytes::<i8>(padded * i8_groups(path, lanes, cols) * i8_group(lanes))
                     + chunk_bytes::<i32>(padded)
             }
         }
@@ -245,17 +268,18 @@ impl<'a> Packed<'a> {
             }
             Weights::F16(m) => PackedData::F16(pack_float(m, lanes, blocks, arena).ok_or(needed)?),
             Weights::I8 { q, scales } => {
-                groups = i8_groups(path, cols);
+                groups = i8_groups(path, lanes, cols);
+                let group = i8_group(lanes);
                 let out = arena
-                    .take::<i8>(blocks * lanes * groups * I8_GROUP)
+                    .take::<i8>(blocks * lanes * groups * group)
                     .ok_or(needed)?;
                 let sums = arena.take::<i32>(blocks * lanes).ok_or(needed)?;
                 for (j, sum) in sums.iter_mut().enumerate().take(rows) {
                     let (b, r) = (j / lanes, j % lanes);
                     let row = q.row(j);
                     for (i, &v) in row.iter().enumerate() {
-                        let (g, t) = (i / I8_GROUP, i % I8_GROUP);
-                        out[((b * groups + g) * lanes + r) * I8_GROUP + t] = v;
+                        let (g, t) = (i / group, i % group);
+                        out[((b * groups + g) * lanes + r) * group + t] = v;
                     }
                     *sum = row.iter().map(|&v| v as i32).sum();
                 }
@@ -285,16 +309,28 @@ impl<'a> Packed<'a> {
         self.lanes
     }
 
-    /// int8: column groups of 4 stored per block (the code words the
-    /// kernel reads are twice this; [`Self::code_words`]). Floats: 0.
+    /// int8: column groups stored per block (of [`Self::group_cols`]
+    /// columns; [`Self::code_words`] says how many code words the kernel
+    /// reads). Floats: 0.
     pub fn groups(&self) -> usize {
         self.groups
     }
 
-    /// Length of the code-word scratch an int8 layer needs (high then low
-    /// words, `2 * groups`); 0 for floats.
+    /// int8: columns per group ([`I8_PAIR`] in the 8-lane `vpmaddwd`
+    /// layout, else [`I8_GROUP`]).
+    pub fn group_cols(&self) -> usize {
+        i8_group(self.lanes)
+    }
+
+    /// Length of the code-word scratch an int8 layer needs: in groups of 4,
+    /// high then low words (`2 * groups`); in pairs, one word of two codes
+    /// per pair (`groups`). 0 for floats.
     pub fn code_words(&self) -> usize {
-        2 * self.groups
+        if self.group_cols() == I8_PAIR {
+            self.groups
+        } else {
+            2 * self.groups
+        }
     }
 
     /// Number of row blocks.
@@ -386,13 +422,13 @@ pub fn dense_i8_packed(p: &Packed<'_>, xq: &[i16], x_scale: f32, bias: &[f32], y
     let PackedData::I8 { q, scales, .. } = p.data else {
         return;
     };
-    let (lanes, groups) = (p.lanes, p.groups);
+    let (lanes, groups, group) = (p.lanes, p.groups, p.group_cols());
     for j in 0..p.rows {
         let (b, r) = (j / lanes, j % lanes);
         let mut acc = 0i32;
         for (i, &c) in xq[..p.cols].iter().enumerate() {
-            let (g, t) = (i / I8_GROUP, i % I8_GROUP);
-            acc += q[((b * groups + g) * lanes + r) * I8_GROUP + t] as i32 * c as i32;
+            let (g, t) = (i / group, i % group);
+            acc += q[((b * groups + g) * lanes + r) * group + t] as i32 * c as i32;
         }
         y[j] = requantize(acc, scales[j], x_scale, bias[j]);
     }

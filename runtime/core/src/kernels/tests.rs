@@ -65,7 +65,7 @@ fn run(path: KernelPath, w: &Weights<'_>, p: &Problem) -> Vec<f32> {
 }
 
 /// Layouts the packed kernels are checked in: 4 lanes (NEON f32), 8 lanes
-/// (AVX2 floats, NEON f16) and 16 lanes (AVX-512 floats, the VNNI int8
+/// (AVX2 floats and int8 pairs, NEON f16) and 16 lanes (AVX-512 floats, the VNNI int8
 /// groups, which NEON's `sdot` also reads, the AMX tiles' padded groups).
 /// Packing is plain copying, so every layout is built on every CPU (NEON
 /// int8 except on aarch64 without `sdot`); a path without a kernel for it
@@ -190,14 +190,14 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
     };
     let slow = run(KernelPath::Reference, &w8, p);
     let all = results(path, &w8, p);
-    // VNNI groups and AMX tiles everywhere; the NEON (`sdot`) layout except
+    // AVX2 pairs, VNNI groups and AMX tiles everywhere; the NEON (`sdot`) layout except
     // on aarch64 without the dot-product instructions.
     let neon_i8 = packed::lanes_for(KernelPath::Neon, &w8).is_some();
     #[cfg(target_arch = "aarch64")]
     assert_eq!(neon_i8, neon::dotprod());
     assert!(
-        all.len() == 3 + neon_i8 as usize,
-        "int8 packed layouts: VNNI groups, AMX tiles (and NEON sdot)"
+        all.len() == 4 + neon_i8 as usize,
+        "int8 packed layouts: AVX2 pairs, VNNI groups, AMX tiles (and NEON sdot)"
     );
     for (layout, fast) in &all {
         for j in 0..p.rows {
@@ -524,6 +524,32 @@ fn quantize_split_fused_matches_two_passes() {
     // SAFETY: AVX-512 checked above; the word slices hold len / 4 values.
     check_fused_split(0, packed::split_codes, |x, h, l| unsafe {
         x86::quantize_split_avx512(x, h, l)
+    });
+}
+
+/// `x86::quantize_pairs_avx2` against [`quantize::quantize`]: the same
+/// scale, bit for bit, and the codes two to a word (code `2g` in the low
+/// half of word `g`), the halves past the end 0, on every case of
+/// [`quantize_split_cases`].
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn quantize_pairs_matches_quantize() {
+    if !KernelPath::Avx2.is_supported() {
+        std::eprintln!("SKIP: AVX2 not supported on this CPU");
+        return;
+    }
+    quantize_split_cases(|x, what| {
+        let mut xq = vec![0i16; x.len()];
+        let s0 = quantize::quantize(x, &mut xq);
+        let mut words = vec![0x7777_7777u32; x.len().div_ceil(2) + 1];
+        // SAFETY: AVX2 checked above; `words` holds more than len / 2 words.
+        let s1 = unsafe { x86::quantize_pairs_avx2(x, &mut words) };
+        assert_eq!(s0.to_bits(), s1.to_bits(), "scale, {what}");
+        let code = |i: usize| xq.get(i).map_or(0, |&c| c as u16 as u32);
+        let want: Vec<u32> = (0..words.len())
+            .map(|g| code(2 * g) | (code(2 * g + 1) << 16))
+            .collect();
+        assert_eq!(words, want, "{what}");
     });
 }
 

@@ -485,8 +485,9 @@ dense_int8!(
 /// Generates a float kernel over the packed layout: `NB` row blocks at a
 /// time (four, then one), two accumulators per block (even and odd
 /// columns), the input broadcast; every column is one full vector load, so
-/// there is no column tail. `$epi` adds the bias, counts the non-finite
-/// values, applies the activation in registers and stores the block's
+/// there is no column tail. `$epi` finishes the `NB` blocks of a pass
+/// (consecutive, starting at row `j0`): adds the bias, counts the
+/// non-finite values, applies the activation in registers and stores the
 /// valid rows (masked), so the activation's arithmetic overlaps the next
 /// blocks' weight loads instead of running as passes over `y` after the
 /// layer.
@@ -552,14 +553,12 @@ macro_rules! dense_float_packed {
             let mut b = 0;
             while b + 4 <= blocks {
                 let acc = $blocks::<4>(wp.add(b * bs), bs, cols, xp);
-                for (k, v) in acc.into_iter().enumerate() {
-                    nonfinite += $epi(v, bp, yp, (b + k) * $lanes, rows, act);
-                }
+                nonfinite += $epi(acc, bp, yp, b * $lanes, rows, act);
                 b += 4;
             }
             while b < blocks {
-                let [v] = $blocks::<1>(wp.add(b * bs), bs, cols, xp);
-                nonfinite += $epi(v, bp, yp, b * $lanes, rows, act);
+                let acc = $blocks::<1>(wp.add(b * bs), bs, cols, xp);
+                nonfinite += $epi(acc, bp, yp, b * $lanes, rows, act);
                 b += 1;
             }
             nonfinite
@@ -567,36 +566,73 @@ macro_rules! dense_float_packed {
     };
 }
 
-/// The float kernels' epilogue for a block of at most 8 rows: `v = acc +
-/// bias[j0..]`; the valid rows' non-finite values counted (the test of
-/// `preprocess::finite_bits`); `act` applied with [`activation::apply`]
-/// itself on the 8 lanes; the valid rows stored. Bit-identical to storing,
-/// then `kernels::count_nonfinite`, then `kernels::activate`.
+/// The 8-lane float kernels' epilogue for `NB` consecutive blocks of 8
+/// rows from row `j0` (every block but the last full): `v = acc +
+/// bias[..]` per block, then [`store_blocks_ps256`]. Bit-identical to
+/// storing, then `kernels::count_nonfinite`, then `kernels::activate`.
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
-unsafe fn finish_rows_ps256(
-    acc: __m256,
+unsafe fn finish_rows_ps256<const NB: usize>(
+    acc: [__m256; NB],
     b: *const f32,
     y: *mut f32,
     j0: usize,
     rows: usize,
     act: Activation,
 ) -> u32 {
+    let mut v = acc;
+    for (k, v) in v.iter_mut().enumerate() {
+        let m = row_mask8(j0 + 8 * k, rows);
+        *v = _mm256_add_ps(*v, _mm256_maskload_ps(b.add(j0 + 8 * k), m));
+    }
+    store_blocks_ps256(v, y, j0, rows, act)
+}
+
+/// Lane mask (all ones in the lanes of valid rows) of a block of at most 8
+/// rows starting at row `j0`.
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn row_mask8(j0: usize, rows: usize) -> __m256i {
     let n = (rows - j0).min(8) as i32;
-    let m = _mm256_cmpgt_epi32(
+    _mm256_cmpgt_epi32(
         _mm256_set1_epi32(n),
         _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
-    );
-    let v = _mm256_add_ps(acc, _mm256_maskload_ps(b.add(j0), m));
-    let magnitude = _mm256_and_si256(_mm256_castps_si256(v), _mm256_set1_epi32(0x7FFF_FFFF));
-    let bad = _mm256_and_si256(
-        _mm256_cmpgt_epi32(magnitude, _mm256_set1_epi32(0x7F7F_FFFF)),
-        m,
-    );
-    let mut lanes: [f32; 8] = core::mem::transmute(v);
-    activation::apply(act, &mut lanes);
-    _mm256_maskstore_ps(y.add(j0), m, _mm256_loadu_ps(lanes.as_ptr()));
-    (_mm256_movemask_ps(_mm256_castsi256_ps(bad)) as u32).count_ones()
+    )
+}
+
+/// The end of every 8-lane epilogue, for `NB` consecutive blocks of 8
+/// rows from row `j0`: the valid rows' non-finite values in `v` counted
+/// (the test of `preprocess::finite_bits`); `act` applied with
+/// [`activation::apply`] itself on the `8 * NB` lanes at once (the blocks'
+/// exponentials are independent chains, so they interleave instead of
+/// running one block's latency after another's); the valid rows stored at
+/// `y[j0..]`.
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn store_blocks_ps256<const NB: usize>(
+    v: [__m256; NB],
+    y: *mut f32,
+    j0: usize,
+    rows: usize,
+    act: Activation,
+) -> u32 {
+    let mut bad = 0;
+    for (k, &v) in v.iter().enumerate() {
+        let m = row_mask8(j0 + 8 * k, rows);
+        let magnitude = _mm256_and_si256(_mm256_castps_si256(v), _mm256_set1_epi32(0x7FFF_FFFF));
+        let b = _mm256_and_si256(
+            _mm256_cmpgt_epi32(magnitude, _mm256_set1_epi32(0x7F7F_FFFF)),
+            m,
+        );
+        bad += (_mm256_movemask_ps(_mm256_castsi256_ps(b)) as u32).count_ones();
+    }
+    let mut lanes: [[f32; 8]; NB] = core::mem::transmute_copy(&v);
+    activation::apply(act, lanes.as_flattened_mut());
+    for (k, l) in lanes.iter().enumerate() {
+        let m = row_mask8(j0 + 8 * k, rows);
+        _mm256_maskstore_ps(y.add(j0 + 8 * k), m, _mm256_loadu_ps(l.as_ptr()));
+    }
+    bad
 }
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
@@ -609,7 +645,8 @@ unsafe fn set1_ps256(v: f32) -> __m256 {
 fn row_mask16(j0: usize, rows: usize) -> __mmask16 {
     (u32::MAX >> (32 - (rows - j0).min(16))) as __mmask16
 }
-/// [`finish_rows_ps256`] for a block of at most 16 rows.
+/// The 16-lane float epilogue of one block of at most 16 rows (what
+/// [`finish_rows_ps256`] does for 8-lane blocks).
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 unsafe fn finish_rows_ps512(
@@ -628,6 +665,24 @@ unsafe fn finish_rows_ps512(
     activation::apply(act, &mut lanes);
     _mm512_mask_storeu_ps(y.add(j0), m, _mm512_loadu_ps(lanes.as_ptr()));
     bad.count_ones()
+}
+/// [`finish_rows_ps512`] for each of `NB` consecutive blocks of 16 rows
+/// from row `j0` (the epilogue of the 16-lane float kernels' passes).
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+unsafe fn finish_blocks_ps512<const NB: usize>(
+    acc: [__m512; NB],
+    b: *const f32,
+    y: *mut f32,
+    j0: usize,
+    rows: usize,
+    act: Activation,
+) -> u32 {
+    let mut bad = 0;
+    for (k, v) in acc.into_iter().enumerate() {
+        bad += finish_rows_ps512(v, b, y, j0 + 16 * k, rows, act);
+    }
+    bad
 }
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
@@ -675,7 +730,7 @@ dense_float_packed!(
     zero_ps512,
     fma_ps512,
     add_ps512,
-    finish_rows_ps512
+    finish_blocks_ps512
 );
 dense_float_packed!(
     dense_f16_packed_avx512,
@@ -689,7 +744,7 @@ dense_float_packed!(
     zero_ps512,
     fma_ps512,
     add_ps512,
-    finish_rows_ps512
+    finish_blocks_ps512
 );
 
 /// Two widened (f32) and two f16 blocks of 16 rows in one pass over the
@@ -910,6 +965,125 @@ pub unsafe fn dense_i8_packed_vnni(
         b += 1;
     }
     nonfinite
+}
+
+/// `NB` blocks of 8 rows on the int8 pair layout (`kernels::packed`): per
+/// pair of columns, the block's 16 weights widened to i16 (`vpmovsxbw`)
+/// and multiplied by the pair's two codes, broadcast as one word
+/// (`vpmaddwd`: exact i32, one row per lane); the i32 sums of the pairs
+/// added up, wrapping as the reference's i32 does not need to (the true sum
+/// fits, see `kernels::quantize`).
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn blocks_i8_pairs<const NB: usize>(
+    base: *const i8,
+    bs: usize,
+    pairs: usize,
+    codes: *const u32,
+) -> [__m256i; NB] {
+    let mut a = [_mm256_setzero_si256(); NB];
+    for g in 0..pairs {
+        let x = _mm256_set1_epi32(*codes.add(g) as i32);
+        for (k, a) in a.iter_mut().enumerate() {
+            let p = base.add(k * bs + g * 16) as *const __m128i;
+            let w = _mm256_cvtepi8_epi16(_mm_loadu_si128(p));
+            *a = _mm256_add_epi32(*a, _mm256_madd_epi16(w, x));
+        }
+    }
+    a
+}
+
+/// The epilogue of `NB` consecutive blocks of 8 int8 rows from row `j0`,
+/// in registers: the sums requantized like [`requantize`] lane by lane
+/// (same operations, same order: `acc as f32 * (s_w * s_x) + b`), then
+/// [`store_blocks_ps256`]. Bit-identical to the reference, then
+/// `kernels::count_nonfinite`, then `kernels::activate` (tested).
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn finish_blocks_i8_256<const NB: usize>(
+    acc: [__m256i; NB],
+    scales: *const f32,
+    x_scale: f32,
+    b: *const f32,
+    y: *mut f32,
+    j0: usize,
+    rows: usize,
+    act: Activation,
+) -> u32 {
+    let mut v = [_mm256_setzero_ps(); NB];
+    for (k, (v, a)) in v.iter_mut().zip(acc).enumerate() {
+        let (j, m) = (j0 + 8 * k, row_mask8(j0 + 8 * k, rows));
+        let s = _mm256_mul_ps(
+            _mm256_maskload_ps(scales.add(j), m),
+            _mm256_set1_ps(x_scale),
+        );
+        *v = _mm256_add_ps(
+            _mm256_mul_ps(_mm256_cvtepi32_ps(a), s),
+            _mm256_maskload_ps(b.add(j), m),
+        );
+    }
+    store_blocks_ps256(v, y, j0, rows, act)
+}
+
+/// int8 dense layer on the packed pair layout (`kernels::packed`, 8
+/// lanes): four blocks of 8 rows per pass over the column pairs, then one;
+/// `codes` holds the 15-bit codes two to a word ([`quantize_pairs_avx2`]).
+/// Bit-identical to the reference. Each pass's epilogue requantizes,
+/// counts the non-finite values and applies `act` in registers
+/// ([`finish_blocks_i8_256`]); returns the count.
+///
+/// # Safety
+/// The CPU supports AVX2; `q` holds `rows.div_ceil(8) * 8 * pairs * 2`
+/// bytes (`Packed::pack`); `codes` holds `pairs` words; `scales`, `bias`
+/// and `y` hold `rows` values.
+#[target_feature(enable = "avx2,fma,f16c")]
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn dense_i8_packed_avx2(
+    q: &[i8],
+    scales: &[f32],
+    rows: usize,
+    pairs: usize,
+    codes: &[u32],
+    x_scale: f32,
+    bias: &[f32],
+    y: &mut [f32],
+    act: Activation,
+) -> u32 {
+    let blocks = rows.div_ceil(8);
+    let bs = pairs * 16;
+    let (wp, sp, cp) = (q.as_ptr(), scales.as_ptr(), codes.as_ptr());
+    let (bp, yp) = (bias.as_ptr(), y.as_mut_ptr());
+    let mut nonfinite = 0;
+    let mut b = 0;
+    while b + 4 <= blocks {
+        let acc = blocks_i8_pairs::<4>(wp.add(b * bs), bs, pairs, cp);
+        nonfinite += finish_blocks_i8_256(acc, sp, x_scale, bp, yp, b * 8, rows, act);
+        b += 4;
+    }
+    while b < blocks {
+        let acc = blocks_i8_pairs::<1>(wp.add(b * bs), bs, pairs, cp);
+        nonfinite += finish_blocks_i8_256(acc, sp, x_scale, bp, yp, b * 8, rows, act);
+        b += 1;
+    }
+    nonfinite
+}
+
+/// [`quantize::quantize`] (compiled for AVX2, bit-identical) straight into
+/// the code words of the int8 pair layout: code `i` is the low (`i` even)
+/// or high half of word `i / 2`, as little-endian memory lays them out;
+/// the halves past `x.len()` are set to 0 (they meet zero-padded weights).
+///
+/// # Safety
+/// The CPU supports AVX2; `codes` holds at least `x.len().div_ceil(2)`
+/// words (else the codes past its end are not written).
+#[target_feature(enable = "avx2,fma,f16c")]
+pub unsafe fn quantize_pairs_avx2(x: &[f32], codes: &mut [u32]) -> f32 {
+    let halves: &mut [i16] = bytemuck::cast_slice_mut(codes);
+    let n = x.len().min(halves.len());
+    let (head, tail) = halves.split_at_mut(n);
+    tail.fill(0);
+    quantize::quantize(x, head)
 }
 
 // ---------- element-wise passes, vectorized per path ----------
