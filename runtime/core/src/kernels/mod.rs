@@ -381,12 +381,29 @@ fn dense_packed_act(
             wide,
             narrow,
             wide_blocks,
-        } => match path {
+        } => match (path, p.lanes()) {
             // SAFETY: `Kernels` proves AVX-512; `Packed::pack` sized both
-            // halves for 16 lanes; lengths checked above.
+            // parts for 16 lanes; lengths checked above.
             #[cfg(target_arch = "x86_64")]
-            path if path.has_avx512() => unsafe {
+            (path, 16) if path.has_avx512() => unsafe {
                 Ok(Some(x86::dense_f16_mixed_avx512(
+                    wide,
+                    narrow,
+                    wide_blocks,
+                    rows,
+                    cols,
+                    x,
+                    bias,
+                    y,
+                    act,
+                )))
+            },
+            // SAFETY: `Kernels` proves AVX2 (every AVX-512 path has it);
+            // `Packed::pack` sized both parts for 8 lanes; lengths checked
+            // above.
+            #[cfg(target_arch = "x86_64")]
+            (path, 8) if path == KernelPath::Avx2 || path.has_avx512() => unsafe {
+                Ok(Some(x86::dense_f16_mixed_avx2(
                     wide,
                     narrow,
                     wide_blocks,

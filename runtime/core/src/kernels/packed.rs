@@ -15,15 +15,17 @@
 //!   load by the broadcast `x[i]`; every column is a full vector, so odd
 //!   column counts (600, 161, 140) need no tail. Rows past the last are
 //!   zero (their results are never stored).
-//! - **f16 on AVX-512, half widened** (`F16Mixed`): the first
-//!   `blocks / 2` row blocks widened to f32 at load (exact), the rest kept
-//!   f16, both in the block layout above. The kernel runs two wide and two
-//!   f16 blocks in each pass over the columns: the f16 blocks are bound by
-//!   the conversion (`vcvtph2ps`, one 16-lane vector a cycle), the f32
-//!   blocks by L2 bandwidth, and interleaved the two limits overlap. Every
-//!   row's sum is the same sequence of FMAs on the same values as the f16
-//!   layout, so results are bit-identical to it (tested); the layer takes
-//!   1.5 times its f16 bytes.
+//! - **f16 on x86, partly widened** (`F16Mixed`): the first
+//!   [`f16_wide_blocks`] row blocks widened to f32 at load (exact; half of
+//!   them on AVX-512, three quarters on AVX2), the rest kept f16, both in
+//!   the block layout above. The kernel runs wide and f16 blocks together
+//!   in each pass over the columns ([`f16_mix`]: two and two on AVX-512,
+//!   three and one on AVX2): the f16 blocks are bound by the conversion
+//!   (`vcvtph2ps`), the f32 blocks by the cache's bandwidth, and
+//!   interleaved the two limits overlap. Every row's sum is the same
+//!   sequence of FMAs on the same values as the f16 layout, so results are
+//!   bit-identical to it (tested); the layer takes 1.5 (AVX-512) or 1.75
+//!   (AVX2) times its f16 bytes.
 //! - **int8 for `vpdpbusd`** (AVX-512 VNNI, `lanes` = 16; the same layout
 //!   on NEON for `sdot`, where the CPU has it): columns in
 //!   groups of 4 (the last zero-padded); block `b`, group `g` is 64 bytes,
@@ -134,10 +136,33 @@ fn neon_sdot() -> bool {
     true
 }
 
-/// Whether f16 layers get the half-widened layout on `path` (the AVX-512
-/// paths, whose kernel interleaves the two halves).
+/// Whether f16 layers get the partly widened layout on `path`: every x86
+/// SIMD path (AVX2 and the AVX-512 ones), whose kernels interleave the
+/// widened and the f16 blocks.
 pub fn mixed_f16(path: KernelPath) -> bool {
-    path.has_avx512()
+    path == KernelPath::Avx2 || path.has_avx512()
+}
+
+/// Wide (f32) and f16 blocks per pass of the partly widened f16 kernel in
+/// `lanes` lanes: two and two on AVX-512 (16 lanes); on AVX2 (8 lanes)
+/// [`F16_MIXED_AVX2`].
+pub fn f16_mix(lanes: usize) -> (usize, usize) {
+    if lanes == 8 {
+        F16_MIXED_AVX2
+    } else {
+        (2, 2)
+    }
+}
+
+/// Wide and f16 blocks per pass of the 8-lane (AVX2) partly widened f16
+/// kernel (`docs/inference-core.md` says how it was chosen).
+pub const F16_MIXED_AVX2: (usize, usize) = (3, 1);
+
+/// How many of the `blocks` row blocks of an f16 layer in `lanes` lanes
+/// are widened at load: the share [`f16_mix`] gives, rounded down.
+pub fn f16_wide_blocks(lanes: usize, blocks: usize) -> usize {
+    let (w, n) = f16_mix(lanes);
+    blocks * w / (w + n)
 }
 
 /// Columns per group of an int8 layer packed in `lanes` lanes: pairs in
@@ -215,7 +240,7 @@ impl<'a> Packed<'a> {
         match w {
             Weights::F32(_) => chunk_bytes::<f32>(padded * cols),
             Weights::F16(_) if mixed_f16(path) => {
-                let wide = blocks / 2;
+                let wide = f16_wide_blocks(lanes, blocks);
                 chunk_bytes::<f32>(wide * lanes * cols)
                     + chunk_bytes::<f16>((blocks - wide) * lanes * cols)
             }
@@ -247,7 +272,7 @@ impl<'a> Packed<'a> {
         let data = match *w {
             Weights::F32(m) => PackedData::F32(pack_float(m, lanes, blocks, arena).ok_or(needed)?),
             Weights::F16(m) if mixed_f16(path) => {
-                let wide_blocks = blocks / 2;
+                let wide_blocks = f16_wide_blocks(lanes, blocks);
                 let split = (wide_blocks * lanes).min(rows);
                 let wide = arena
                     .take::<f32>(wide_blocks * lanes * cols)

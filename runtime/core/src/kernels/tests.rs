@@ -115,6 +115,38 @@ fn results(path: KernelPath, w: &Weights<'_>, p: &Problem) -> Vec<(&'static str,
     out
 }
 
+/// The pure f16 8-lane AVX2 kernel's result for `w` (the 8-lane f16 layout,
+/// as NEON packs it, run by `x86::dense_f16_packed_avx2`): what the partly
+/// widened layouts must match bit for bit. Needs AVX2.
+#[cfg(target_arch = "x86_64")]
+fn f16_pure_avx2(w: &Weights<'_>, p: &Problem) -> Vec<f32> {
+    let mut buf = vec![0u8; packed::Packed::bytes(KernelPath::Neon, w) + packed::Arena::SLACK];
+    let mut arena = packed::Arena::new(&mut buf);
+    let pk = packed::Packed::pack(KernelPath::Neon, w, &mut arena)
+        .unwrap()
+        .unwrap();
+    let PackedData::F16(d) = pk.data() else {
+        panic!("the NEON layout of f16 is plain f16 blocks");
+    };
+    assert_eq!(pk.lanes(), 8);
+    let mut y = vec![f32::NAN; p.rows];
+    assert!(KernelPath::Avx2.is_supported());
+    // SAFETY: AVX2 checked above; `pack` sized `d` for 8 lanes; `x`, `b`
+    // and `y` hold `cols` and `rows` values.
+    unsafe {
+        x86::dense_f16_packed_avx2(
+            d,
+            p.rows,
+            p.cols,
+            &p.x,
+            &p.b,
+            &mut y,
+            crate::weight_file::layout::Activation::Identity,
+        )
+    };
+    y
+}
+
 /// Checks the float result of `path` (file layout and packed layouts)
 /// against the reference within the reordered-summation bound; int8 must
 /// match bit for bit.
@@ -154,17 +186,26 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
             );
         }
     }
-    // The half-widened AVX-512 layout forms every row's sum with the same
-    // FMAs as the 8-lane f16 layout: bit-identical where SIMD runs both.
+    // The partly widened x86 layouts (8 and 16 lanes) form every row's sum
+    // with the same FMAs as the pure f16 8-lane kernel: bit-identical where
+    // SIMD runs them.
+    #[cfg(target_arch = "x86_64")]
     if packed::mixed_f16(path) {
-        let get = |name: &str| r16.iter().find(|(l, _)| *l == name).map(|(_, y)| y);
-        let (narrow, mixed) = (get("avx2").unwrap(), get("avx512-vnni").unwrap());
-        for j in 0..p.rows {
-            assert_eq!(
-                narrow[j].to_bits(),
-                mixed[j].to_bits(),
-                "{path:?} f16 half-widened vs f16 layout, row {j}"
-            );
+        let pure = f16_pure_avx2(&w16, p);
+        for (layout, mixed) in &r16 {
+            // The 16-lane layouts run in SIMD only on the AVX-512 paths
+            // (elsewhere through the safe loops, in another order).
+            let simd = *layout == "avx2" || (*layout != "neon" && path.has_avx512());
+            if *layout == "rows" || !simd {
+                continue;
+            }
+            for j in 0..p.rows {
+                assert_eq!(
+                    pure[j].to_bits(),
+                    mixed[j].to_bits(),
+                    "{path:?} f16 partly widened ({layout}) vs the f16 layout, row {j}"
+                );
+            }
         }
     }
     // Packed f16 on NEON widens in registers and forms the FMAs of the f32

@@ -789,7 +789,7 @@ unsafe fn blocks_mixed_avx512(
     a
 }
 
-/// f16 dense layer on the half-widened layout (`kernels::packed`,
+/// f16 dense layer on the half-widened 16-lane layout (`kernels::packed`,
 /// `F16Mixed`): two wide and two f16 blocks at a time, then the blocks
 /// left one at a time with the f32 and f16 packed block loops; each block
 /// finished like the other float kernels (bias, non-finite count, `act`
@@ -844,6 +844,111 @@ pub unsafe fn dense_f16_mixed_avx512(
     while n < narrow_blocks {
         let [v] = blocks_f16_avx512::<1>(np.add(n * bs), bs, cols, xp);
         nonfinite += finish_rows_ps512(v, bp, yp, (wide_blocks + n) * 16, rows, act);
+        n += 1;
+    }
+    nonfinite
+}
+
+/// `W` widened (f32) and `N` f16 blocks of 8 rows in one pass over the
+/// columns (`kernels::packed`, `F16Mixed` in 8 lanes): each block's sum is
+/// the sequence `blocks_f16_avx2` forms (even and odd columns, then their
+/// sum), so results are bit-identical to the f16 layout.
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn blocks_mixed_avx2<const W: usize, const N: usize>(
+    wide: *const f32,
+    narrow: *const f16,
+    bs: usize,
+    cols: usize,
+    xp: *const f32,
+) -> ([__m256; W], [__m256; N]) {
+    let (mut a, mut c) = ([zero_ps256(); W], [zero_ps256(); W]);
+    let (mut e, mut f) = ([zero_ps256(); N], [zero_ps256(); N]);
+    let mut i = 0;
+    while i + 2 <= cols {
+        let x0 = set1_ps256(*xp.add(i));
+        let x1 = set1_ps256(*xp.add(i + 1));
+        for k in 0..W {
+            let r = wide.add(k * bs + i * 8);
+            a[k] = fma_ps256(ld_f32x8(r), x0, a[k]);
+            c[k] = fma_ps256(ld_f32x8(r.add(8)), x1, c[k]);
+        }
+        for k in 0..N {
+            let h = narrow.add(k * bs + i * 8);
+            e[k] = fma_ps256(ld_f16x8(h), x0, e[k]);
+            f[k] = fma_ps256(ld_f16x8(h.add(8)), x1, f[k]);
+        }
+        i += 2;
+    }
+    if i < cols {
+        let x0 = set1_ps256(*xp.add(i));
+        for (k, a) in a.iter_mut().enumerate() {
+            *a = fma_ps256(ld_f32x8(wide.add(k * bs + i * 8)), x0, *a);
+        }
+        for (k, e) in e.iter_mut().enumerate() {
+            *e = fma_ps256(ld_f16x8(narrow.add(k * bs + i * 8)), x0, *e);
+        }
+    }
+    for (a, c) in a.iter_mut().zip(c) {
+        *a = add_ps256(*a, c);
+    }
+    for (e, f) in e.iter_mut().zip(f) {
+        *e = add_ps256(*e, f);
+    }
+    (a, e)
+}
+
+/// f16 dense layer on the partly widened 8-lane layout (`kernels::packed`,
+/// `F16Mixed`): `packed::F16_MIXED_AVX2` wide and f16 blocks at a time,
+/// then the blocks left one at a time with the f32 and f16 packed block
+/// loops; each pass finished like the other 8-lane float kernels
+/// ([`finish_rows_ps256`]). Returns the non-finite count.
+///
+/// # Safety
+/// The CPU supports AVX2, FMA and F16C; `wide` holds `wide_blocks * 8 *
+/// cols` values and `narrow` `(rows.div_ceil(8) - wide_blocks) * 8 *
+/// cols`; `x` holds `cols`, `bias` and `y` hold `rows` values.
+#[target_feature(enable = "avx2,fma,f16c")]
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn dense_f16_mixed_avx2(
+    wide: &[f32],
+    narrow: &[f16],
+    wide_blocks: usize,
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+    act: Activation,
+) -> u32 {
+    const W: usize = packed::F16_MIXED_AVX2.0;
+    const N: usize = packed::F16_MIXED_AVX2.1;
+    let narrow_blocks = rows.div_ceil(8) - wide_blocks;
+    let mut nonfinite = 0;
+    let bs = cols * 8;
+    let (wp, np, xp, bp, yp) = (
+        wide.as_ptr(),
+        narrow.as_ptr(),
+        x.as_ptr(),
+        bias.as_ptr(),
+        y.as_mut_ptr(),
+    );
+    let (mut w, mut n) = (0, 0);
+    while w + W <= wide_blocks && n + N <= narrow_blocks {
+        let (aw, an) = blocks_mixed_avx2::<W, N>(wp.add(w * bs), np.add(n * bs), bs, cols, xp);
+        nonfinite += finish_rows_ps256(aw, bp, yp, w * 8, rows, act);
+        nonfinite += finish_rows_ps256(an, bp, yp, (wide_blocks + n) * 8, rows, act);
+        w += W;
+        n += N;
+    }
+    while w < wide_blocks {
+        let v = blocks_f32_avx2::<1>(wp.add(w * bs), bs, cols, xp);
+        nonfinite += finish_rows_ps256(v, bp, yp, w * 8, rows, act);
+        w += 1;
+    }
+    while n < narrow_blocks {
+        let v = blocks_f16_avx2::<1>(np.add(n * bs), bs, cols, xp);
+        nonfinite += finish_rows_ps256(v, bp, yp, (wide_blocks + n) * 8, rows, act);
         n += 1;
     }
     nonfinite
