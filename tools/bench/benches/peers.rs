@@ -554,9 +554,9 @@ fn main() {
          CPU: {}. Kernel path: {}. ONNX Runtime: {ort_version}. tract-onnx 0.23.10. {torch_info}.\n\n\
          Command: `cargo bench -p dreamflow-bench --bench peers`\n\n\
          Probes (this run, on the pinned CPU, the best of 11 runs of each: one before the rounds and one after each; each run the best of 5): L2-resident read bandwidth {:.1} GB/s (1 MiB buffer, {}); \
-         f32 FMA peak {}; int8 VNNI peak {}. Bandwidth floor = weight bytes read per tick / read bandwidth \
+         f32 FMA peak {}; int8 peak {}. Bandwidth floor = weight bytes read per tick / read bandwidth \
          (f32 {:.2} MB: {:.1} us; f16 {:.2} MB: {:.1} us; int8 {:.2} MB: {:.1} us); compute floor = \
-         multiply-adds / peak (f32 and f16 on the FMA peak: {}; int8 on the VNNI peak: {}). \
+         multiply-adds / peak (f32 and f16 on the FMA peak: {}; int8 on the int8 peak: {}). \
          Share = floor / median. Read bandwidth by buffer size (GB/s, best of 3, after the rounds): {}; \
          the f32 tick's unique weights ({:.2} MB) are where it falls, so part of them comes from L3 every tick.\n\n\
          {counted_text}\n\n\

@@ -110,8 +110,10 @@ pub fn fma_peak() -> Option<Probe> {
     None
 }
 
-/// Peak int8 multiply-adds per second (`vpdpbusd`, AVX-512 VNNI), or
-/// `None` on a CPU without it.
+/// Peak int8 multiply-adds per second of the instruction the int8 kernels
+/// run: `vpdpbusd` (AVX-512 VNNI), else `vpmaddwd` + `vpaddd` on ymm (the
+/// exact 15-bit-code multiply of the AVX2 pair kernel); `None` on a CPU
+/// with neither.
 pub fn vnni_peak() -> Option<Probe> {
     #[cfg(target_arch = "x86_64")]
     {
@@ -123,6 +125,14 @@ pub fn vnni_peak() -> Option<Probe> {
             return Some(Probe {
                 rate,
                 how: "vpdpbusd zmm, 12 independent chains",
+            });
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: avx2 was detected above.
+            let rate = best(5, || unsafe { x86::maddwd_avx2(4_000_000) });
+            return Some(Probe {
+                rate,
+                how: "vpmaddwd + vpaddd ymm, 12 independent chains",
             });
         }
     }
@@ -213,6 +223,28 @@ mod x86 {
         (iters * 12 * 8) as f64
     }
 
+    /// `iters` rounds of 12 independent chains of `vpmaddwd` (16 i16 x i16
+    /// products each) and `vpaddd`; returns the MACs done.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn maddwd_avx2(iters: usize) -> f64 {
+        let mut acc = [_mm256_setzero_si256(); 12];
+        let b = _mm256_set1_epi16(core::hint::black_box(-2));
+        for _ in 0..iters {
+            // The multiply reads the chain's accumulator, so it cannot be
+            // hoisted out of the loop.
+            for x in acc.iter_mut() {
+                *x = _mm256_add_epi32(*x, _mm256_madd_epi16(*x, b));
+            }
+        }
+        let mut s = _mm256_setzero_si256();
+        for x in acc {
+            s = _mm256_add_epi32(s, x);
+        }
+        let lanes: [i32; 8] = core::mem::transmute(s);
+        core::hint::black_box(lanes);
+        (iters * 12 * 16) as f64
+    }
+
     /// `iters` rounds of 12 independent `vpdpbusd` (64 u8 x i8 products
     /// each); returns the MACs done.
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
@@ -242,7 +274,7 @@ pub struct Peaks {
     pub read: Probe,
     /// f32 FMA peak, MAC/s.
     pub fma: Option<Probe>,
-    /// int8 VNNI peak, MAC/s.
+    /// int8 peak ([`vnni_peak`]: VNNI, else AVX2 `vpmaddwd`), MAC/s.
     pub vnni: Option<Probe>,
 }
 
