@@ -421,6 +421,33 @@ fn dense_packed_act(
                 Ok(None)
             }
         },
+        PackedData::I8Pairs { q, scales } => {
+            let pairs = p.groups();
+            check_len("int8 scratch", xq.len().min(cols), cols)?;
+            check_len("int8 code words", words.len().min(pairs), pairs)?;
+            check_len("int8 scales", scales.len().min(rows), rows)?;
+            match path {
+                // SAFETY: `Kernels` proves AVX2 (every AVX-512 path has it);
+                // `Packed::pack` sized `q` for 8 lanes and `pairs` column
+                // pairs; `words` holds the `pairs` code words; lengths
+                // checked above.
+                #[cfg(target_arch = "x86_64")]
+                path if path == KernelPath::Avx2 || path.has_avx512() => unsafe {
+                    let words = &mut words[..pairs];
+                    let s = x86::quantize_pairs_avx2(x, words);
+                    let n =
+                        x86::dense_i8_packed_avx2(q, scales, rows, pairs, words, s, bias, y, act);
+                    Ok(Some(n))
+                },
+                _ => {
+                    let _ = (q, words);
+                    let xq = &mut xq[..cols];
+                    let s = quantize_for(path, x, xq);
+                    packed::dense_i8_packed(p, xq, s, bias, y);
+                    Ok(None)
+                }
+            }
+        }
         PackedData::I8 {
             q,
             scales,
@@ -434,17 +461,6 @@ fn dense_packed_act(
             let xq = &mut xq[..cols];
             let words = &mut words[..n_words];
             match (path, p.lanes()) {
-                // SAFETY: `Kernels` proves AVX2 (every AVX-512 path has it);
-                // `Packed::pack` sized `q` for 8 lanes and `groups` column
-                // pairs; `words` holds the `groups` code words; lengths
-                // checked above.
-                #[cfg(target_arch = "x86_64")]
-                (path, 8) if path == KernelPath::Avx2 || path.has_avx512() => unsafe {
-                    let s = x86::quantize_pairs_avx2(x, words);
-                    let n =
-                        x86::dense_i8_packed_avx2(q, scales, rows, groups, words, s, bias, y, act);
-                    return Ok(Some(n));
-                },
                 // SAFETY: `Kernels` proves AMX (permission granted) and
                 // VNNI; the layout has whole 16-group chunks; `Packed::pack`
                 // sized `q` and `row_sums` for them; the `2 * groups` words

@@ -36,14 +36,16 @@
 //!   weights), so that 16 groups of a block are one 1 KiB tile
 //!   (`kernels::amx`).
 //! - **int8 pairs for `vpmaddwd`** (AVX2, and plain AVX-512, which runs the
-//!   AVX2 kernel; `lanes` = 8): columns in pairs (the last zero-padded);
-//!   block `b`, pair `g` is 16 bytes, lane `r` holding `W[b*8 + r][2g ..
-//!   2g + 2]`. The kernel widens them to i16 in registers (`vpmovsxbw`)
-//!   and multiplies by the two 15-bit codes of the pair broadcast as one
-//!   word: exact i32 sums, no offset, no horizontal sums. On CPUs whose
-//!   only int8 multiply is `vpmaddwd` / `vpmaddubsw` this is the exact
-//!   choice: `vpmaddubsw` saturates its i16 pair sums for 15-bit codes
-//!   (see `docs/inference-core.md`).
+//!   AVX2 kernel; `lanes` = 8; `I8Pairs`): columns in pairs (the last
+//!   zero-padded), the weights widened to i16 at load (exact); block `b`,
+//!   pair `g` is 32 bytes, lane `r` holding `W[b*8 + r][2g .. 2g + 2]`.
+//!   The kernel multiplies them by the two 15-bit codes of the pair
+//!   broadcast as one word: exact i32 sums, no offset, no horizontal sums.
+//!   On CPUs whose only int8 multiplies are `vpmaddwd` and `vpmaddubsw`
+//!   this is the exact choice: `vpmaddubsw` saturates its i16 pair sums
+//!   for 15-bit codes; and widening at load rather than in the kernel
+//!   (`vpmovsxbw`) was measured faster (see `docs/inference-core.md`), for
+//!   twice the bytes.
 //!
 //! The plain twins of the packed kernels are the reference kernels on the
 //! unpacked view (the property suite compares them); the safe loops here
@@ -215,6 +217,14 @@ pub enum PackedData<'a> {
         /// Number of widened blocks.
         wide_blocks: usize,
     },
+    /// int8 weights widened to i16 in column pairs (the 8-lane `vpmaddwd`
+    /// layout), per-row scales.
+    I8Pairs {
+        /// Packed weights, as i16.
+        q: &'a [i16],
+        /// Per-row scales (`rows` values, from the file).
+        scales: &'a [f32],
+    },
     /// int8 blocks in groups of 4 columns, per-row scales and weight sums
     /// (`blocks * lanes` sums, zero for padding rows).
     I8 {
@@ -245,8 +255,11 @@ impl<'a> Packed<'a> {
                     + chunk_bytes::<f16>((blocks - wide) * lanes * cols)
             }
             Weights::F16(_) => chunk_bytes::<f16>(padded * cols),
+            Weights::I8 { .. } if lanes == 8 => {
+                chunk_bytes::<i16>(padded * i8_groups(path, lanes, cols) * I8_PAIR)
+            }
             Weights::I8 { .. } => {
-                chunk_bytes::<i8>(padded * i8_groups(path, lanes, cols) * i8_group(lanes))
+                chunk_bytes::<i8>(padded * i8_groups(path, lanes, cols) * I8_GROUP)
                     + chunk_bytes::<i32>(padded)
             }
         }
@@ -292,6 +305,20 @@ impl<'a> Packed<'a> {
                 }
             }
             Weights::F16(m) => PackedData::F16(pack_float(m, lanes, blocks, arena).ok_or(needed)?),
+            Weights::I8 { q, scales } if lanes == 8 => {
+                groups = i8_groups(path, lanes, cols);
+                let out = arena
+                    .take::<i16>(blocks * lanes * groups * I8_PAIR)
+                    .ok_or(needed)?;
+                for j in 0..rows {
+                    let (b, r) = (j / lanes, j % lanes);
+                    for (i, &v) in q.row(j).iter().enumerate() {
+                        let (g, t) = (i / I8_PAIR, i % I8_PAIR);
+                        out[((b * groups + g) * lanes + r) * I8_PAIR + t] = v as i16;
+                    }
+                }
+                PackedData::I8Pairs { q: out, scales }
+            }
             Weights::I8 { q, scales } => {
                 groups = i8_groups(path, lanes, cols);
                 let group = i8_group(lanes);
@@ -433,7 +460,7 @@ pub fn dense_float_packed(p: &Packed<'_>, x: &[f32], bias: &[f32], y: &mut [f32]
                     None => wide[base + i * lanes],
                     Some(nb) => widen_f16(narrow[nb * cols * lanes + r + i * lanes]),
                 },
-                PackedData::I8 { .. } => 0.0,
+                PackedData::I8 { .. } | PackedData::I8Pairs { .. } => 0.0,
             };
             acc += w * xi;
         }
@@ -444,16 +471,18 @@ pub fn dense_float_packed(p: &Packed<'_>, x: &[f32], bias: &[f32], y: &mut [f32]
 /// Safe loop over a packed int8 layout on the 15-bit codes `xq` (the exact
 /// i32 sum of the reference, then [`requantize`]).
 pub fn dense_i8_packed(p: &Packed<'_>, xq: &[i16], x_scale: f32, bias: &[f32], y: &mut [f32]) {
-    let PackedData::I8 { q, scales, .. } = p.data else {
-        return;
-    };
     let (lanes, groups, group) = (p.lanes, p.groups, p.group_cols());
+    let (weight, scales): (&dyn Fn(usize) -> i32, _) = match p.data {
+        PackedData::I8 { q, scales, .. } => (&move |k| q[k] as i32, scales),
+        PackedData::I8Pairs { q, scales } => (&move |k| q[k] as i32, scales),
+        _ => return,
+    };
     for j in 0..p.rows {
         let (b, r) = (j / lanes, j % lanes);
         let mut acc = 0i32;
         for (i, &c) in xq[..p.cols].iter().enumerate() {
             let (g, t) = (i / group, i % group);
-            acc += q[((b * groups + g) * lanes + r) * group + t] as i32 * c as i32;
+            acc += weight(((b * groups + g) * lanes + r) * group + t) * c as i32;
         }
         y[j] = requantize(acc, scales[j], x_scale, bias[j]);
     }

@@ -1072,16 +1072,15 @@ pub unsafe fn dense_i8_packed_vnni(
     nonfinite
 }
 
-/// `NB` blocks of 8 rows on the int8 pair layout (`kernels::packed`): per
-/// pair of columns, the block's 16 weights widened to i16 (`vpmovsxbw`)
-/// and multiplied by the pair's two codes, broadcast as one word
-/// (`vpmaddwd`: exact i32, one row per lane); the i32 sums of the pairs
-/// added up, wrapping as the reference's i32 does not need to (the true sum
-/// fits, see `kernels::quantize`).
+/// `NB` blocks of 8 rows on the int8 pair layout (`kernels::packed`,
+/// `I8Pairs`): per pair of columns, the block's 16 weights (i16, widened at
+/// load) multiplied by the pair's two codes, broadcast as one word
+/// (`vpmaddwd`: exact i32, one row per lane); the pairs' sums added up
+/// (the true sum fits in i32, see `kernels::quantize`).
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
 unsafe fn blocks_i8_pairs<const NB: usize>(
-    base: *const i8,
+    base: *const i16,
     bs: usize,
     pairs: usize,
     codes: *const u32,
@@ -1090,8 +1089,7 @@ unsafe fn blocks_i8_pairs<const NB: usize>(
     for g in 0..pairs {
         let x = _mm256_set1_epi32(*codes.add(g) as i32);
         for (k, a) in a.iter_mut().enumerate() {
-            let p = base.add(k * bs + g * 16) as *const __m128i;
-            let w = _mm256_cvtepi8_epi16(_mm_loadu_si128(p));
+            let w = _mm256_loadu_si256(base.add(k * bs + g * 16) as *const __m256i);
             *a = _mm256_add_epi32(*a, _mm256_madd_epi16(w, x));
         }
     }
@@ -1140,12 +1138,12 @@ unsafe fn finish_blocks_i8_256<const NB: usize>(
 ///
 /// # Safety
 /// The CPU supports AVX2; `q` holds `rows.div_ceil(8) * 8 * pairs * 2`
-/// bytes (`Packed::pack`); `codes` holds `pairs` words; `scales`, `bias`
+/// values (`Packed::pack`); `codes` holds `pairs` words; `scales`, `bias`
 /// and `y` hold `rows` values.
 #[target_feature(enable = "avx2,fma,f16c")]
 #[allow(clippy::too_many_arguments)]
 pub unsafe fn dense_i8_packed_avx2(
-    q: &[i8],
+    q: &[i16],
     scales: &[f32],
     rows: usize,
     pairs: usize,
