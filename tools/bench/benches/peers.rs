@@ -440,8 +440,12 @@ fn main() {
     }
 
     // Probes, then warm-up, then the interleaved rounds.
-    // Probes before the rounds and after each, best kept.
-    let mut peaks = Peaks::measure(1024);
+    // Probes before the rounds and after each, best kept. The bandwidth
+    // probe's buffer is half the pinned CPU's L2 (inside it, beyond L1;
+    // 1 MiB where sysfs does not list the L2).
+    let l2 = dreamflow_bench::l2_kib(CPU);
+    let probe_kib = l2.map_or(1024, |k| k / 2);
+    let mut peaks = Peaks::measure(probe_kib);
     for c in configs.iter_mut() {
         let inputs = if c.subnormal { &subnormal } else { &normal };
         c.runner.reset();
@@ -472,11 +476,11 @@ fn main() {
                 torch = Err(e);
             }
         }
-        peaks.keep_best(Peaks::measure(1024));
+        peaks.keep_best(Peaks::measure(probe_kib));
     }
     // Read bandwidth against buffer size: where the L2 runs out (the f32
     // tick's unique weights are close to its size).
-    let sweep: Vec<(usize, f64)> = [256, 512, 1024, 1536, 2048, 3072, 4096]
+    let sweep: Vec<(usize, f64)> = [128, 256, 512, 1024, 1536, 2048, 3072, 4096]
         .into_iter()
         .map(|kib| {
             let best = (0..3)
@@ -543,6 +547,10 @@ fn main() {
             .map(|r| r.stats.median)
     };
 
+    let l2_text = match l2 {
+        Some(k) => format!("half the {k} KiB L2"),
+        None => "the L2 size is not listed by sysfs".to_string(),
+    };
     let mut t = String::new();
     t.push_str(&format!(
         "Full tick at batch 1 on the seeded paper-size fixture (`FloatModel::seeded(paper_spec(1), 1)`, \
@@ -553,12 +561,12 @@ fn main() {
          pinned to the same CPU.\n\n\
          CPU: {}. Kernel path: {}. ONNX Runtime: {ort_version}. tract-onnx 0.23.10. {torch_info}.\n\n\
          Command: `cargo bench -p dreamflow-bench --bench peers`\n\n\
-         Probes (this run, on the pinned CPU, the best of 11 runs of each: one before the rounds and one after each; each run the best of 5): L2-resident read bandwidth {:.1} GB/s (1 MiB buffer, {}); \
+         Probes (this run, on the pinned CPU, the best of 11 runs of each: one before the rounds and one after each; each run the best of 5): L2-resident read bandwidth {:.1} GB/s ({probe_kib} KiB buffer, {l2_text}, {}); \
          f32 FMA peak {}; int8 peak {}. Bandwidth floor = weight bytes read per tick / read bandwidth \
          (f32 {:.2} MB: {:.1} us; f16 {:.2} MB: {:.1} us; int8 {:.2} MB: {:.1} us); compute floor = \
          multiply-adds / peak (f32 and f16 on the FMA peak: {}; int8 on the int8 peak: {}). \
          Share = floor / median. Read bandwidth by buffer size (GB/s, best of 3, after the rounds): {}; \
-         the f32 tick's unique weights ({:.2} MB) are where it falls, so part of them comes from L3 every tick.\n\n\
+         against the f32 tick's unique weights ({:.2} MB): where they do not fit the L2, part of them comes from L3 every tick.\n\n\
          {counted_text}\n\n\
          | configuration | median (us) | p99 (us) | p99.9 (us) | max (us) | stalls (> {STALL}x median) | \
          undisturbed p99 (us) | disturbed samples | \
@@ -629,11 +637,20 @@ fn main() {
         };
         targets.push_str(&format!("- {what}: **{verdict}**\n"));
     };
+    // The medians' targets were set on another CPU; beside each, this
+    // CPU's floors, so a target below them reads as out of this CPU's reach
+    // rather than as a kernel's shortfall.
     for (d, limit) in [(Dtype::F32, 55.0), (Dtype::F16, 45.0), (Dtype::I8, 18.0)] {
         let m = ours(d, false);
+        let floor = compute_floor(d).map_or(bw_floor(d), |c| c.max(bw_floor(d)));
+        let reach = if floor * 1e6 > limit {
+            format!("; below this CPU's floor of {:.1} us", floor * 1e6)
+        } else {
+            String::new()
+        };
         mark(
             format!(
-                "{} <= {limit} us (measured {} us)",
+                "{} <= {limit} us (measured {} us{reach})",
                 d.name(),
                 m.map_or("-".into(), us)
             ),

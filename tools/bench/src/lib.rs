@@ -84,6 +84,22 @@ pub fn write_section(path: &std::path::Path, name: &str, body: &str) -> std::io:
     std::fs::write(path, new)
 }
 
+/// Size in KiB of the level-2 cache of `cpu` (Linux sysfs,
+/// `/sys/devices/system/cpu/cpuN/cache/index*/`), or `None` where it is not
+/// listed.
+pub fn l2_kib(cpu: usize) -> Option<usize> {
+    let dir = std::path::PathBuf::from(format!("/sys/devices/system/cpu/cpu{cpu}/cache"));
+    std::fs::read_dir(dir).ok()?.flatten().find_map(|e| {
+        let read = |f: &str| std::fs::read_to_string(e.path().join(f)).ok();
+        let level = read("level")?;
+        let kind = read("type")?;
+        if level.trim() != "2" || kind.trim() == "Instruction" {
+            return None;
+        }
+        read("size")?.trim().strip_suffix('K')?.parse().ok()
+    })
+}
+
 /// A short description of the CPU (model name from /proc/cpuinfo).
 pub fn cpu_model() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
