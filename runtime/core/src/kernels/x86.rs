@@ -487,13 +487,13 @@ dense_int8!(
 /// columns), the input broadcast; every column is one full vector load, so
 /// there is no column tail. `$epi` finishes the `NB` blocks of a pass
 /// (consecutive, starting at row `j0`): adds the bias, counts the
-/// non-finite values, applies the activation in registers and stores the
-/// valid rows (masked), so the activation's arithmetic overlaps the next
-/// blocks' weight loads instead of running as passes over `y` after the
-/// layer.
+/// non-finite values, applies the activation in registers where
+/// `$fused_act` (the 16-lane kernels) and stores the valid rows (masked).
+/// The 8-lane kernels apply the activation in one pass over the layer's
+/// outputs after the last block instead (`ACT_AFTER_LAYER_8`).
 macro_rules! dense_float_packed {
     ($name:ident, $blocks:ident, $feat:literal, $t:ty, $lanes:literal, $vec:ty, $ld:ident,
-     $set1:ident, $zero:ident, $fma:ident, $add:ident, $epi:ident) => {
+     $set1:ident, $zero:ident, $fma:ident, $add:ident, $epi:ident, $fused_act:expr) => {
         #[inline]
         #[target_feature(enable = $feat)]
         unsafe fn $blocks<const NB: usize>(
@@ -550,21 +550,40 @@ macro_rules! dense_float_packed {
             let bs = cols * $lanes;
             let (wp, xp, bp, yp) = (data.as_ptr(), x.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
             let mut nonfinite = 0;
+            let epi_act = if $fused_act {
+                act
+            } else {
+                Activation::Identity
+            };
             let mut b = 0;
             while b + 4 <= blocks {
                 let acc = $blocks::<4>(wp.add(b * bs), bs, cols, xp);
-                nonfinite += $epi(acc, bp, yp, b * $lanes, rows, act);
+                nonfinite += $epi(acc, bp, yp, b * $lanes, rows, epi_act);
                 b += 4;
             }
             while b < blocks {
                 let acc = $blocks::<1>(wp.add(b * bs), bs, cols, xp);
-                nonfinite += $epi(acc, bp, yp, b * $lanes, rows, act);
+                nonfinite += $epi(acc, bp, yp, b * $lanes, rows, epi_act);
                 b += 1;
+            }
+            if !$fused_act {
+                activation::apply(act, &mut y[..rows]);
             }
             nonfinite
         }
     };
 }
+
+/// Where the 8-lane (AVX2) kernels apply the activation: `true`, after the
+/// layer's last block, in one pass over its outputs (their epilogues are
+/// then given `Identity`); `false`, in each pass's epilogue. On an AMD EPYC (Zen 1) the exponential's chain of dependent
+/// operations is latency-bound; a pass over a whole layer lets the core
+/// interleave the chains of all its vectors (a pass's epilogue had four),
+/// which measured faster there (int8 129.1 -> 125.2 us, f32 about 1 us;
+/// `docs/inference-core.md`). Results are the same bit for bit (the same
+/// operations on the same values). The 16-lane kernels keep it in the
+/// epilogue, as measured on the AVX-512 machine.
+const ACT_AFTER_LAYER_8: bool = true;
 
 /// The 8-lane float kernels' epilogue for `NB` consecutive blocks of 8
 /// rows from row `j0` (every block but the last full): `v = acc +
@@ -603,10 +622,9 @@ unsafe fn row_mask8(j0: usize, rows: usize) -> __m256i {
 /// The end of every 8-lane epilogue, for `NB` consecutive blocks of 8
 /// rows from row `j0`: the valid rows' non-finite values in `v` counted
 /// (the test of `preprocess::finite_bits`); `act` applied with
-/// [`activation::apply`] itself on the `8 * NB` lanes at once (the blocks'
-/// exponentials are independent chains, so they interleave instead of
-/// running one block's latency after another's); the valid rows stored at
-/// `y[j0..]`.
+/// [`activation::apply`] itself on the `8 * NB` lanes at once (the
+/// kernels pass `Identity` while [`ACT_AFTER_LAYER_8`] holds); the valid
+/// rows stored at `y[j0..]`.
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
 unsafe fn store_blocks_ps256<const NB: usize>(
@@ -702,7 +720,8 @@ dense_float_packed!(
     zero_ps256,
     fma_ps256,
     add_ps256,
-    finish_rows_ps256
+    finish_rows_ps256,
+    !ACT_AFTER_LAYER_8
 );
 dense_float_packed!(
     dense_f16_packed_avx2,
@@ -716,7 +735,8 @@ dense_float_packed!(
     zero_ps256,
     fma_ps256,
     add_ps256,
-    finish_rows_ps256
+    finish_rows_ps256,
+    !ACT_AFTER_LAYER_8
 );
 dense_float_packed!(
     dense_f32_packed_avx512,
@@ -730,7 +750,8 @@ dense_float_packed!(
     zero_ps512,
     fma_ps512,
     add_ps512,
-    finish_blocks_ps512
+    finish_blocks_ps512,
+    true
 );
 dense_float_packed!(
     dense_f16_packed_avx512,
@@ -744,7 +765,8 @@ dense_float_packed!(
     zero_ps512,
     fma_ps512,
     add_ps512,
-    finish_blocks_ps512
+    finish_blocks_ps512,
+    true
 );
 
 /// Two widened (f32) and two f16 blocks of 16 rows in one pass over the
@@ -902,7 +924,8 @@ unsafe fn blocks_mixed_avx2<const W: usize, const N: usize>(
 /// `F16Mixed`): `packed::F16_MIXED_AVX2` wide and f16 blocks at a time,
 /// then the blocks left one at a time with the f32 and f16 packed block
 /// loops; each pass finished like the other 8-lane float kernels
-/// ([`finish_rows_ps256`]). Returns the non-finite count.
+/// ([`finish_rows_ps256`], the activation after the layer:
+/// [`ACT_AFTER_LAYER_8`]). Returns the non-finite count.
 ///
 /// # Safety
 /// The CPU supports AVX2, FMA and F16C; `wide` holds `wide_blocks * 8 *
@@ -933,23 +956,31 @@ pub unsafe fn dense_f16_mixed_avx2(
         bias.as_ptr(),
         y.as_mut_ptr(),
     );
+    let epi_act = if ACT_AFTER_LAYER_8 {
+        Activation::Identity
+    } else {
+        act
+    };
     let (mut w, mut n) = (0, 0);
     while w + W <= wide_blocks && n + N <= narrow_blocks {
         let (aw, an) = blocks_mixed_avx2::<W, N>(wp.add(w * bs), np.add(n * bs), bs, cols, xp);
-        nonfinite += finish_rows_ps256(aw, bp, yp, w * 8, rows, act);
-        nonfinite += finish_rows_ps256(an, bp, yp, (wide_blocks + n) * 8, rows, act);
+        nonfinite += finish_rows_ps256(aw, bp, yp, w * 8, rows, epi_act);
+        nonfinite += finish_rows_ps256(an, bp, yp, (wide_blocks + n) * 8, rows, epi_act);
         w += W;
         n += N;
     }
     while w < wide_blocks {
         let v = blocks_f32_avx2::<1>(wp.add(w * bs), bs, cols, xp);
-        nonfinite += finish_rows_ps256(v, bp, yp, w * 8, rows, act);
+        nonfinite += finish_rows_ps256(v, bp, yp, w * 8, rows, epi_act);
         w += 1;
     }
     while n < narrow_blocks {
         let v = blocks_f16_avx2::<1>(np.add(n * bs), bs, cols, xp);
-        nonfinite += finish_rows_ps256(v, bp, yp, (wide_blocks + n) * 8, rows, act);
+        nonfinite += finish_rows_ps256(v, bp, yp, (wide_blocks + n) * 8, rows, epi_act);
         n += 1;
+    }
+    if ACT_AFTER_LAYER_8 {
+        activation::apply(act, &mut y[..rows]);
     }
     nonfinite
 }
@@ -1132,9 +1163,10 @@ unsafe fn finish_blocks_i8_256<const NB: usize>(
 /// int8 dense layer on the packed pair layout (`kernels::packed`, 8
 /// lanes): four blocks of 8 rows per pass over the column pairs, then one;
 /// `codes` holds the 15-bit codes two to a word ([`quantize_pairs_avx2`]).
-/// Bit-identical to the reference. Each pass's epilogue requantizes,
-/// counts the non-finite values and applies `act` in registers
-/// ([`finish_blocks_i8_256`]); returns the count.
+/// Bit-identical to the reference. Each pass's epilogue requantizes and
+/// counts the non-finite values in registers ([`finish_blocks_i8_256`]);
+/// `act` runs over the outputs after the last block
+/// ([`ACT_AFTER_LAYER_8`]); returns the count.
 ///
 /// # Safety
 /// The CPU supports AVX2; `q` holds `rows.div_ceil(8) * 8 * pairs * 2`
@@ -1158,16 +1190,24 @@ pub unsafe fn dense_i8_packed_avx2(
     let (wp, sp, cp) = (q.as_ptr(), scales.as_ptr(), codes.as_ptr());
     let (bp, yp) = (bias.as_ptr(), y.as_mut_ptr());
     let mut nonfinite = 0;
+    let epi_act = if ACT_AFTER_LAYER_8 {
+        Activation::Identity
+    } else {
+        act
+    };
     let mut b = 0;
     while b + 4 <= blocks {
         let acc = blocks_i8_pairs::<4>(wp.add(b * bs), bs, pairs, cp);
-        nonfinite += finish_blocks_i8_256(acc, sp, x_scale, bp, yp, b * 8, rows, act);
+        nonfinite += finish_blocks_i8_256(acc, sp, x_scale, bp, yp, b * 8, rows, epi_act);
         b += 4;
     }
     while b < blocks {
         let acc = blocks_i8_pairs::<1>(wp.add(b * bs), bs, pairs, cp);
-        nonfinite += finish_blocks_i8_256(acc, sp, x_scale, bp, yp, b * 8, rows, act);
+        nonfinite += finish_blocks_i8_256(acc, sp, x_scale, bp, yp, b * 8, rows, epi_act);
         b += 1;
+    }
+    if ACT_AFTER_LAYER_8 {
+        activation::apply(act, &mut y[..rows]);
     }
     nonfinite
 }
