@@ -544,10 +544,12 @@ pub fn dense_layer(
 /// the number of non-finite values in `W x + bias` (before the activation,
 /// as [`count_nonfinite`] counts them). Results are bit-identical to
 /// [`dense_layer`], then [`count_nonfinite`], then [`activate`]: the packed
-/// SIMD kernels (x86 and NEON, every dtype) do both in each row block's
-/// epilogue, in registers, with [`activation::apply`] itself, so the
-/// activation's arithmetic overlaps the next blocks' weight loads; the
-/// file-layout kernels and the portable packed loops run the three passes.
+/// SIMD kernels (x86 and NEON, every dtype) count in each row block's
+/// epilogue, in registers, and apply [`activation::apply`] itself there
+/// too, except the 8-lane AVX2 kernels, which apply it in one pass over
+/// the layer's outputs after its last block (`x86::ACT_AFTER_LAYER_8`);
+/// the file-layout kernels and the portable packed loops run the three
+/// passes.
 #[allow(clippy::too_many_arguments)]
 pub fn dense_layer_act(
     kernels: Kernels,
