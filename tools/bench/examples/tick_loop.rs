@@ -53,21 +53,19 @@ fn main() {
         ticks.push(dt, disturbed);
     }
     let n = ticks.all.len();
-    let disturbed = ticks.disturbed();
     let tick = median_us(&mut ticks.all);
     let p99 = ticks.all[n * 99 / 100].as_secs_f64() * 1e6;
-    // The tail of the undisturbed samples only where the counters counted
-    // them; otherwise it would be the tail of all samples, mislabelled.
-    let q = ticks.quiet.len();
-    let undisturbed = if counters.is_some() && q > 0 {
-        median_us(&mut ticks.quiet);
-        let quiet_p99 = ticks.quiet[q * 99 / 100].as_secs_f64() * 1e6;
-        format!(
-            "undisturbed p99 {quiet_p99:.1} us ({:.2}x; {disturbed} ticks disturbed)",
-            quiet_p99 / tick
-        )
-    } else {
-        "undisturbed p99 not counted".to_string()
+    // The undisturbed tail only where the counters counted it
+    // (`SplitSamples::quiet_stats`, as the benches print it).
+    let undisturbed = match ticks.quiet_stats(counters.is_some()) {
+        Some((q, disturbed)) => {
+            let quiet_p99 = q.p99.as_secs_f64() * 1e6;
+            format!(
+                "undisturbed p99 {quiet_p99:.1} us ({:.2}x; {disturbed} ticks disturbed)",
+                quiet_p99 / tick
+            )
+        }
+        None => "undisturbed p99 not counted".to_string(),
     };
     let (ld, cd) = (cfg.latent_dim, cfg.context_dim);
     let mut cond = vec![0f32; cfg.map.cells()];

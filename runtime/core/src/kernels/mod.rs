@@ -547,7 +547,7 @@ pub fn dense_layer(
 /// SIMD kernels (x86 and NEON, every dtype) count in each row block's
 /// epilogue, in registers, and apply [`activation::apply`] itself there
 /// too, except the 8-lane AVX2 kernels, which apply it in one pass over
-/// the layer's outputs after its last block (`x86::ACT_AFTER_LAYER_8`);
+/// the layer's outputs after its last block (`x86::activate_after_layer_avx2`);
 /// the file-layout kernels and the portable packed loops run the three
 /// passes.
 #[allow(clippy::too_many_arguments)]

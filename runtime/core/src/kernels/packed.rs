@@ -321,17 +321,16 @@ impl<'a> Packed<'a> {
             }
             Weights::I8 { q, scales } => {
                 groups = i8_groups(path, lanes, cols);
-                let group = i8_group(lanes);
                 let out = arena
-                    .take::<i8>(blocks * lanes * groups * group)
+                    .take::<i8>(blocks * lanes * groups * I8_GROUP)
                     .ok_or(needed)?;
                 let sums = arena.take::<i32>(blocks * lanes).ok_or(needed)?;
                 for (j, sum) in sums.iter_mut().enumerate().take(rows) {
                     let (b, r) = (j / lanes, j % lanes);
                     let row = q.row(j);
                     for (i, &v) in row.iter().enumerate() {
-                        let (g, t) = (i / group, i % group);
-                        out[((b * groups + g) * lanes + r) * group + t] = v;
+                        let (g, t) = (i / I8_GROUP, i % I8_GROUP);
+                        out[((b * groups + g) * lanes + r) * I8_GROUP + t] = v;
                     }
                     *sum = row.iter().map(|&v| v as i32).sum();
                 }
@@ -471,18 +470,31 @@ pub fn dense_float_packed(p: &Packed<'_>, x: &[f32], bias: &[f32], y: &mut [f32]
 /// Safe loop over a packed int8 layout on the 15-bit codes `xq` (the exact
 /// i32 sum of the reference, then [`requantize`]).
 pub fn dense_i8_packed(p: &Packed<'_>, xq: &[i16], x_scale: f32, bias: &[f32], y: &mut [f32]) {
+    match p.data {
+        PackedData::I8 { q, scales, .. } => i8_rows(p, q, scales, xq, x_scale, bias, y),
+        PackedData::I8Pairs { q, scales } => i8_rows(p, q, scales, xq, x_scale, bias, y),
+        _ => {}
+    }
+}
+
+/// The loop of [`dense_i8_packed`] over packed weights of either storage
+/// type (int8, or int8 widened to i16).
+fn i8_rows<T: Copy + Into<i32>>(
+    p: &Packed<'_>,
+    q: &[T],
+    scales: &[f32],
+    xq: &[i16],
+    x_scale: f32,
+    bias: &[f32],
+    y: &mut [f32],
+) {
     let (lanes, groups, group) = (p.lanes, p.groups, p.group_cols());
-    let (weight, scales): (&dyn Fn(usize) -> i32, _) = match p.data {
-        PackedData::I8 { q, scales, .. } => (&move |k| q[k] as i32, scales),
-        PackedData::I8Pairs { q, scales } => (&move |k| q[k] as i32, scales),
-        _ => return,
-    };
     for j in 0..p.rows {
         let (b, r) = (j / lanes, j % lanes);
         let mut acc = 0i32;
         for (i, &c) in xq[..p.cols].iter().enumerate() {
             let (g, t) = (i / group, i % group);
-            acc += weight(((b * groups + g) * lanes + r) * group + t) * c as i32;
+            acc += q[((b * groups + g) * lanes + r) * group + t].into() * c as i32;
         }
         y[j] = requantize(acc, scales[j], x_scale, bias[j]);
     }

@@ -490,10 +490,10 @@ dense_int8!(
 /// non-finite values, applies the activation in registers where
 /// `$fused_act` (the 16-lane kernels) and stores the valid rows (masked).
 /// The 8-lane kernels apply the activation in one pass over the layer's
-/// outputs after the last block instead (`ACT_AFTER_LAYER_8`).
+/// outputs after the last block instead (`activate_after_layer_avx2`).
 macro_rules! dense_float_packed {
     ($name:ident, $blocks:ident, $feat:literal, $t:ty, $lanes:literal, $vec:ty, $ld:ident,
-     $set1:ident, $zero:ident, $fma:ident, $add:ident, $epi:ident, $fused_act:expr) => {
+     $set1:ident, $zero:ident, $fma:ident, $add:ident, $epi:ident, $fused_act:literal) => {
         #[inline]
         #[target_feature(enable = $feat)]
         unsafe fn $blocks<const NB: usize>(
@@ -550,6 +550,8 @@ macro_rules! dense_float_packed {
             let bs = cols * $lanes;
             let (wp, xp, bp, yp) = (data.as_ptr(), x.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
             let mut nonfinite = 0;
+            // The 8-lane kernels activate after the layer
+            // (`activate_after_layer_avx2`).
             let epi_act = if $fused_act {
                 act
             } else {
@@ -567,23 +569,27 @@ macro_rules! dense_float_packed {
                 b += 1;
             }
             if !$fused_act {
-                activation::apply(act, &mut y[..rows]);
+                activate_after_layer_avx2(act, &mut y[..rows]);
             }
             nonfinite
         }
     };
 }
 
-/// Where the 8-lane (AVX2) kernels apply the activation: `true`, after the
-/// layer's last block, in one pass over its outputs (their epilogues are
-/// then given `Identity`); `false`, in each pass's epilogue. On an AMD EPYC (Zen 1) the exponential's chain of dependent
-/// operations is latency-bound; a pass over a whole layer lets the core
-/// interleave the chains of all its vectors (a pass's epilogue had four),
-/// which measured faster there (int8 129.1 -> 125.2 us, f32 about 1 us;
+/// The activation of the 8-lane (AVX2) kernels: one pass over the layer's
+/// outputs after its last block (their epilogues are given `Identity`).
+/// On an AMD EPYC (Zen 1) the exponential's chain of dependent operations
+/// is latency-bound; a pass over a whole layer lets the core interleave
+/// the chains of all its vectors (a pass's epilogue had four), which
+/// measured faster there (int8 129.1 -> 125.2 us, f32 about 1 us;
 /// `docs/inference-core.md`). Results are the same bit for bit (the same
 /// operations on the same values). The 16-lane kernels keep it in the
 /// epilogue, as measured on the AVX-512 machine.
-const ACT_AFTER_LAYER_8: bool = true;
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn activate_after_layer_avx2(act: Activation, y: &mut [f32]) {
+    activation::apply(act, y)
+}
 
 /// The 8-lane float kernels' epilogue for `NB` consecutive blocks of 8
 /// rows from row `j0` (every block but the last full): `v = acc +
@@ -623,8 +629,8 @@ unsafe fn row_mask8(j0: usize, rows: usize) -> __m256i {
 /// rows from row `j0`: the valid rows' non-finite values in `v` counted
 /// (the test of `preprocess::finite_bits`); `act` applied with
 /// [`activation::apply`] itself on the `8 * NB` lanes at once (the
-/// kernels pass `Identity` while [`ACT_AFTER_LAYER_8`] holds); the valid
-/// rows stored at `y[j0..]`.
+/// kernels pass `Identity` and activate after the layer instead:
+/// [`activate_after_layer_avx2`]); the valid rows stored at `y[j0..]`.
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
 unsafe fn store_blocks_ps256<const NB: usize>(
@@ -721,7 +727,7 @@ dense_float_packed!(
     fma_ps256,
     add_ps256,
     finish_rows_ps256,
-    !ACT_AFTER_LAYER_8
+    false
 );
 dense_float_packed!(
     dense_f16_packed_avx2,
@@ -736,7 +742,7 @@ dense_float_packed!(
     fma_ps256,
     add_ps256,
     finish_rows_ps256,
-    !ACT_AFTER_LAYER_8
+    false
 );
 dense_float_packed!(
     dense_f32_packed_avx512,
@@ -925,7 +931,7 @@ unsafe fn blocks_mixed_avx2<const W: usize, const N: usize>(
 /// then the blocks left one at a time with the f32 and f16 packed block
 /// loops; each pass finished like the other 8-lane float kernels
 /// ([`finish_rows_ps256`], the activation after the layer:
-/// [`ACT_AFTER_LAYER_8`]). Returns the non-finite count.
+/// [`activate_after_layer_avx2`]). Returns the non-finite count.
 ///
 /// # Safety
 /// The CPU supports AVX2, FMA and F16C; `wide` holds `wide_blocks * 8 *
@@ -956,11 +962,7 @@ pub unsafe fn dense_f16_mixed_avx2(
         bias.as_ptr(),
         y.as_mut_ptr(),
     );
-    let epi_act = if ACT_AFTER_LAYER_8 {
-        Activation::Identity
-    } else {
-        act
-    };
+    let epi_act = Activation::Identity; // `act` after the layer
     let (mut w, mut n) = (0, 0);
     while w + W <= wide_blocks && n + N <= narrow_blocks {
         let (aw, an) = blocks_mixed_avx2::<W, N>(wp.add(w * bs), np.add(n * bs), bs, cols, xp);
@@ -979,9 +981,7 @@ pub unsafe fn dense_f16_mixed_avx2(
         nonfinite += finish_rows_ps256(v, bp, yp, (wide_blocks + n) * 8, rows, epi_act);
         n += 1;
     }
-    if ACT_AFTER_LAYER_8 {
-        activation::apply(act, &mut y[..rows]);
-    }
+    activate_after_layer_avx2(act, &mut y[..rows]);
     nonfinite
 }
 
@@ -1166,7 +1166,7 @@ unsafe fn finish_blocks_i8_256<const NB: usize>(
 /// Bit-identical to the reference. Each pass's epilogue requantizes and
 /// counts the non-finite values in registers ([`finish_blocks_i8_256`]);
 /// `act` runs over the outputs after the last block
-/// ([`ACT_AFTER_LAYER_8`]); returns the count.
+/// ([`activate_after_layer_avx2`]); returns the count.
 ///
 /// # Safety
 /// The CPU supports AVX2; `q` holds `rows.div_ceil(8) * 8 * pairs * 2`
@@ -1190,11 +1190,7 @@ pub unsafe fn dense_i8_packed_avx2(
     let (wp, sp, cp) = (q.as_ptr(), scales.as_ptr(), codes.as_ptr());
     let (bp, yp) = (bias.as_ptr(), y.as_mut_ptr());
     let mut nonfinite = 0;
-    let epi_act = if ACT_AFTER_LAYER_8 {
-        Activation::Identity
-    } else {
-        act
-    };
+    let epi_act = Activation::Identity; // `act` after the layer
     let mut b = 0;
     while b + 4 <= blocks {
         let acc = blocks_i8_pairs::<4>(wp.add(b * bs), bs, pairs, cp);
@@ -1206,9 +1202,7 @@ pub unsafe fn dense_i8_packed_avx2(
         nonfinite += finish_blocks_i8_256(acc, sp, x_scale, bp, yp, b * 8, rows, epi_act);
         b += 1;
     }
-    if ACT_AFTER_LAYER_8 {
-        activation::apply(act, &mut y[..rows]);
-    }
+    activate_after_layer_avx2(act, &mut y[..rows]);
     nonfinite
 }
 
