@@ -26,6 +26,14 @@
 //!   sequence of FMAs on the same values as the f16 layout, so results are
 //!   bit-identical to it (tested); the layer takes 1.5 (AVX-512) or 1.75
 //!   (AVX2) times its f16 bytes.
+//! - **f16 on AVX2, wholly widened** (`F16Blocks::Wide`, stored as
+//!   `PackedData::F32`): on a CPU whose conversion is slow next to its FMAs
+//!   (AMD Zen and Zen+: `x86::Features::slow_f16c`) every block is widened
+//!   at load and the f32 kernel runs the layer; its FMAs are those of the
+//!   f16 kernel, so results are bit-identical again (tested), and the layer
+//!   takes twice its f16 bytes. [`F16Blocks::of`] picks the f16 blocks of
+//!   a path on the CPU at hand; every choice is built and tested on every
+//!   CPU ([`Packed::pack_with`]).
 //! - **int8 for `vpdpbusd`** (AVX-512 VNNI, `lanes` = 16; the same layout
 //!   on NEON for `sdot`, where the CPU has it): columns in
 //!   groups of 4 (the last zero-padded); block `b`, group `g` is 64 bytes,
@@ -138,11 +146,38 @@ fn neon_sdot() -> bool {
     true
 }
 
-/// Whether f16 layers get the partly widened layout on `path`: every x86
-/// SIMD path (AVX2 and the AVX-512 ones), whose kernels interleave the
-/// widened and the f16 blocks.
-pub fn mixed_f16(path: KernelPath) -> bool {
-    path == KernelPath::Avx2 || path.has_avx512()
+/// How a packed layout holds f16 layers (module doc).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum F16Blocks {
+    /// f16 blocks, widened in the kernel ([`PackedData::F16`]): NEON.
+    Narrow,
+    /// Partly widened at load ([`PackedData::F16Mixed`]): the x86 SIMD
+    /// paths (AVX2 and the AVX-512 ones), whose kernels interleave the
+    /// widened and the f16 blocks.
+    Mixed,
+    /// Widened to f32 at load ([`PackedData::F32`], run by the f32
+    /// kernel): AVX2 on a CPU whose F16C conversion is slow
+    /// (`x86::Features::slow_f16c`, detected here, at load).
+    Wide,
+}
+
+impl F16Blocks {
+    /// The f16 blocks of `path`'s layout on this CPU.
+    pub fn of(path: KernelPath) -> Self {
+        match path {
+            KernelPath::Avx2 if slow_f16c() => Self::Wide,
+            p if p == KernelPath::Avx2 || p.has_avx512() => Self::Mixed,
+            _ => Self::Narrow,
+        }
+    }
+}
+
+/// Whether this CPU's F16C conversion is slow (see [`F16Blocks::Wide`]).
+fn slow_f16c() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return super::x86::detect().slow_f16c;
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 /// Wide (f32) and f16 blocks per pass of the partly widened f16 kernel in
@@ -241,6 +276,12 @@ impl<'a> Packed<'a> {
     /// Arena bytes [`Self::pack`] takes for `w` on `path` (0 when the path
     /// does not pack it).
     pub fn bytes(path: KernelPath, w: &Weights<'_>) -> usize {
+        Self::bytes_with(path, F16Blocks::of(path), w)
+    }
+
+    /// [`Self::bytes`] with f16 layers held as `f16` says, whatever the
+    /// CPU (tests build every layout on any machine).
+    pub fn bytes_with(path: KernelPath, f16: F16Blocks, w: &Weights<'_>) -> usize {
         let Some(lanes) = lanes_for(path, w) else {
             return 0;
         };
@@ -249,12 +290,15 @@ impl<'a> Packed<'a> {
         let padded = blocks * lanes;
         match w {
             Weights::F32(_) => chunk_bytes::<f32>(padded * cols),
-            Weights::F16(_) if mixed_f16(path) => {
-                let wide = f16_wide_blocks(lanes, blocks);
-                chunk_bytes::<f32>(wide * lanes * cols)
-                    + chunk_bytes::<f16>((blocks - wide) * lanes * cols)
-            }
-            Weights::F16(_) => chunk_bytes::<f16>(padded * cols),
+            Weights::F16(_) => match f16 {
+                F16Blocks::Mixed => {
+                    let wide = f16_wide_blocks(lanes, blocks);
+                    chunk_bytes::<f32>(wide * lanes * cols)
+                        + chunk_bytes::<f16>((blocks - wide) * lanes * cols)
+                }
+                F16Blocks::Wide => chunk_bytes::<f32>(padded * cols),
+                F16Blocks::Narrow => chunk_bytes::<f16>(padded * cols),
+            },
             Weights::I8 { .. } if lanes == 8 => {
                 chunk_bytes::<i16>(padded * i8_groups(path, lanes, cols) * I8_PAIR)
             }
@@ -275,16 +319,31 @@ impl<'a> Packed<'a> {
         w: &Weights<'a>,
         arena: &mut Arena<'a>,
     ) -> Result<Option<Self>, usize> {
+        Self::pack_with(path, F16Blocks::of(path), w, arena)
+    }
+
+    /// [`Self::pack`] with f16 layers held as `f16` says, whatever the CPU
+    /// (any [`F16Blocks`] runs on any path: the SIMD kernels take the
+    /// blocks of their lanes, the safe loop any).
+    pub fn pack_with(
+        path: KernelPath,
+        f16: F16Blocks,
+        w: &Weights<'a>,
+        arena: &mut Arena<'a>,
+    ) -> Result<Option<Self>, usize> {
         let Some(lanes) = lanes_for(path, w) else {
             return Ok(None);
         };
-        let needed = Self::bytes(path, w);
+        let needed = Self::bytes_with(path, f16, w);
         let (rows, cols) = w.shape();
         let blocks = rows.div_ceil(lanes);
         let mut groups = 0;
         let data = match *w {
             Weights::F32(m) => PackedData::F32(pack_float(m, lanes, blocks, arena).ok_or(needed)?),
-            Weights::F16(m) if mixed_f16(path) => {
+            Weights::F16(m) if f16 == F16Blocks::Wide => {
+                PackedData::F32(pack_float_as(m, lanes, blocks, arena, widen_f16).ok_or(needed)?)
+            }
+            Weights::F16(m) if f16 == F16Blocks::Mixed => {
                 let wide_blocks = f16_wide_blocks(lanes, blocks);
                 let split = (wide_blocks * lanes).min(rows);
                 let wide = arena
@@ -401,11 +460,23 @@ fn pack_float<'a, T: bytemuck::Pod>(
     blocks: usize,
     arena: &mut Arena<'a>,
 ) -> Option<&'a [T]> {
-    let out = arena.take::<T>(blocks * lanes * m.cols)?;
+    pack_float_as(m, lanes, blocks, arena, |v| v)
+}
+
+/// The block layout of `m` with every value converted by `conv` (exact
+/// conversions only: the packed layer must compute the file's layer).
+fn pack_float_as<'a, T: Copy, U: bytemuck::Pod>(
+    m: MatRef<'_, T>,
+    lanes: usize,
+    blocks: usize,
+    arena: &mut Arena<'a>,
+    conv: impl Fn(T) -> U,
+) -> Option<&'a [U]> {
+    let out = arena.take::<U>(blocks * lanes * m.cols)?;
     for j in 0..m.rows {
         let (b, r) = (j / lanes, j % lanes);
         for (i, &v) in m.row(j).iter().enumerate() {
-            out[(b * m.cols + i) * lanes + r] = v;
+            out[(b * m.cols + i) * lanes + r] = conv(v);
         }
     }
     Some(out)

@@ -3,6 +3,7 @@
 //! named regression cases onto every kernel path. A path the CPU lacks is
 //! skipped with a message, never silently passed.
 
+use super::packed::F16Blocks;
 use super::*;
 use proptest::prelude::*;
 use std::{vec, vec::Vec};
@@ -66,28 +67,45 @@ fn run(path: KernelPath, w: &Weights<'_>, p: &Problem) -> Vec<f32> {
 
 /// Layouts the packed kernels are checked in: 4 lanes (NEON f32), 8 lanes
 /// (AVX2 floats and int8 pairs, NEON f16) and 16 lanes (AVX-512 floats, the VNNI int8
-/// groups, which NEON's `sdot` also reads, the AMX tiles' padded groups).
+/// groups, which NEON's `sdot` also reads, the AMX tiles' padded groups),
+/// each with the f16 blocks its path packs ([`F16Blocks::of`]), and AVX2's
+/// f16 both partly and wholly widened (whatever this CPU would pick).
 /// Packing is plain copying, so every layout is built on every CPU (NEON
 /// int8 except on aarch64 without `sdot`); a path without a kernel for it
 /// runs the safe packed loops.
-const PACK_LAYOUTS: [KernelPath; 4] = [
-    KernelPath::Neon,
-    KernelPath::Avx2,
-    KernelPath::Avx512Vnni,
-    KernelPath::AmxInt8,
+const PACK_LAYOUTS: [Layout; 5] = [
+    (KernelPath::Neon, F16Blocks::Narrow),
+    (KernelPath::Avx2, F16Blocks::Mixed),
+    (KernelPath::Avx2, F16Blocks::Wide),
+    (KernelPath::Avx512Vnni, F16Blocks::Mixed),
+    (KernelPath::AmxInt8, F16Blocks::Mixed),
 ];
 
-/// `w` packed in the layout of `layout` and run on `path`'s kernels, or
-/// `None` when that layout keeps `w` unpacked.
-fn run_packed(
-    path: KernelPath,
-    layout: KernelPath,
-    w: &Weights<'_>,
-    p: &Problem,
-) -> Option<Vec<f32>> {
-    let mut buf = vec![0u8; packed::Packed::bytes(layout, w) + packed::Arena::SLACK];
+/// A packed layout: the path whose layout it is and its f16 blocks.
+type Layout = (KernelPath, F16Blocks);
+
+/// The layout's name in messages: its path's, `avx2-wide-f16` for the
+/// wholly widened f16.
+fn layout_name((path, f16): Layout) -> &'static str {
+    match f16 {
+        F16Blocks::Wide => "avx2-wide-f16",
+        _ => path.name(),
+    }
+}
+
+/// Whether `layout` is one of its own for `w`: the wholly widened f16
+/// layout differs from the partly widened one only for f16 weights.
+fn distinct(layout: Layout, w: &Weights<'_>) -> bool {
+    layout.1 != F16Blocks::Wide || matches!(w, Weights::F16(_))
+}
+
+/// `w` packed in `layout` and run on `path`'s kernels, or `None` when that
+/// layout keeps `w` unpacked.
+fn run_packed(path: KernelPath, layout: Layout, w: &Weights<'_>, p: &Problem) -> Option<Vec<f32>> {
+    let (lp, f16) = layout;
+    let mut buf = vec![0u8; packed::Packed::bytes_with(lp, f16, w) + packed::Arena::SLACK];
     let mut arena = packed::Arena::new(&mut buf);
-    let pk = packed::Packed::pack(layout, w, &mut arena).unwrap()?;
+    let pk = packed::Packed::pack_with(lp, f16, w, &mut arena).unwrap()?;
     let mut y = vec![f32::NAN; p.rows];
     let mut xq = vec![0i16; p.cols];
     let mut words = vec![0u32; pk.code_words()];
@@ -107,9 +125,9 @@ fn run_packed(
 /// Every result of `path` for `w`: the file layout, then each packed one.
 fn results(path: KernelPath, w: &Weights<'_>, p: &Problem) -> Vec<(&'static str, Vec<f32>)> {
     let mut out = vec![("rows", run(path, w, p))];
-    for layout in PACK_LAYOUTS {
+    for layout in PACK_LAYOUTS.into_iter().filter(|&l| distinct(l, w)) {
         if let Some(y) = run_packed(path, layout, w, p) {
-            out.push((layout.name(), y));
+            out.push((layout_name(layout), y));
         }
     }
     out
@@ -117,7 +135,7 @@ fn results(path: KernelPath, w: &Weights<'_>, p: &Problem) -> Vec<(&'static str,
 
 /// The pure f16 8-lane AVX2 kernel's result for `w` (the 8-lane f16 layout,
 /// as NEON packs it, run by `x86::dense_f16_packed_avx2`): what the partly
-/// widened layouts must match bit for bit. Needs AVX2.
+/// and wholly widened layouts must match bit for bit. Needs AVX2.
 #[cfg(target_arch = "x86_64")]
 fn f16_pure_avx2(w: &Weights<'_>, p: &Problem) -> Vec<f32> {
     let mut buf = vec![0u8; packed::Packed::bytes(KernelPath::Neon, w) + packed::Arena::SLACK];
@@ -186,16 +204,19 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
             );
         }
     }
-    // The partly widened x86 layouts (8 and 16 lanes) form every row's sum
+    // The partly widened x86 layouts (8 and 16 lanes) and the wholly
+    // widened one (8 lanes, run by the f32 kernel) form every row's sum
     // with the same FMAs as the pure f16 8-lane kernel: bit-identical where
     // SIMD runs them.
     #[cfg(target_arch = "x86_64")]
-    if packed::mixed_f16(path) {
+    if path == KernelPath::Avx2 || path.has_avx512() {
         let pure = f16_pure_avx2(&w16, p);
         for (layout, mixed) in &r16 {
             // The 16-lane layouts run in SIMD only on the AVX-512 paths
             // (elsewhere through the safe loops, in another order).
-            let simd = *layout == "avx2" || (*layout != "neon" && path.has_avx512());
+            let simd = *layout == "avx2"
+                || *layout == "avx2-wide-f16"
+                || (*layout != "neon" && path.has_avx512());
             if *layout == "rows" || !simd {
                 continue;
             }
@@ -203,7 +224,7 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
                 assert_eq!(
                     pure[j].to_bits(),
                     mixed[j].to_bits(),
-                    "{path:?} f16 partly widened ({layout}) vs the f16 layout, row {j}"
+                    "{path:?} f16 widened ({layout}) vs the f16 layout, row {j}"
                 );
             }
         }
@@ -213,7 +234,7 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
     if path == KernelPath::Neon {
         let wide: Vec<f32> = h.iter().map(|v| v.to_f32()).collect();
         let w = Weights::F32(view(&wide, p).columns(p.col_off, p.cols).unwrap());
-        let want = run_packed(path, KernelPath::Neon, &w, p).unwrap();
+        let want = run_packed(path, (KernelPath::Neon, F16Blocks::Narrow), &w, p).unwrap();
         let got = &r16.iter().find(|(l, _)| *l == "neon").unwrap().1;
         for j in 0..p.rows {
             assert_eq!(
@@ -594,6 +615,31 @@ fn quantize_pairs_matches_quantize() {
     });
 }
 
+/// `x86::slow_f16c_signature` on real processor signatures (CPUID leaf 1
+/// EAX): the first-generation EPYC of the benchmarks (family 17h, model
+/// 01h) and a Zen+ Ryzen widen f16 at load; Zen 2 and 3, an Intel Xeon
+/// and a signature of family 17h from another vendor do not. And
+/// [`F16Blocks::of`] agrees with the CPU's detection.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn f16_widening_follows_the_cpu() {
+    use x86::slow_f16c_signature as slow;
+    assert!(slow(true, 0x0080_0F12), "EPYC 7001 (Zen)");
+    assert!(slow(true, 0x0080_0F82), "Ryzen 2000 (Zen+)");
+    assert!(!slow(true, 0x0083_0F10), "EPYC 7002 (Zen 2)");
+    assert!(!slow(true, 0x00A0_0F11), "EPYC 7003 (Zen 3, family 19h)");
+    assert!(!slow(false, 0x0005_0654), "Xeon (Skylake-SP)");
+    assert!(!slow(false, 0x0080_0F12), "family 17h, not AMD");
+    let want = if x86::detect().slow_f16c {
+        F16Blocks::Wide
+    } else {
+        F16Blocks::Mixed
+    };
+    assert_eq!(F16Blocks::of(KernelPath::Avx2), want);
+    assert_eq!(F16Blocks::of(KernelPath::Avx512), F16Blocks::Mixed);
+    assert_eq!(F16Blocks::of(KernelPath::Neon), F16Blocks::Narrow);
+}
+
 /// The NEON twin: `neon::quantize_split_sdot` against `quantize::quantize`
 /// and `neon::split_codes_sdot`, with extra (padding) words that must come
 /// out 0.
@@ -631,16 +677,24 @@ fn check_layer_act(path: KernelPath, p: &Problem, poison: bool) {
     ];
     for w in all {
         let w = w.columns(p.col_off, p.cols).unwrap();
-        let mut layouts: Vec<Option<KernelPath>> = vec![None];
-        layouts.extend(PACK_LAYOUTS.map(Some));
+        let mut layouts: Vec<Option<Layout>> = vec![None];
+        layouts.extend(
+            PACK_LAYOUTS
+                .into_iter()
+                .filter(|&l| distinct(l, &w))
+                .map(Some),
+        );
         for layout in layouts {
-            let mut buf = vec![0u8; layout.map_or(0, |l| packed::Packed::bytes(l, &w)) + 64];
+            let bytes = layout.map_or(0, |(l, f16)| packed::Packed::bytes_with(l, f16, &w));
+            let mut buf = vec![0u8; bytes + 64];
             let mut arena = packed::Arena::new(&mut buf);
             let pk = match layout {
-                Some(l) => match packed::Packed::pack(l, &w, &mut arena).unwrap() {
-                    Some(pk) => Some(pk),
-                    None => continue,
-                },
+                Some((l, f16)) => {
+                    match packed::Packed::pack_with(l, f16, &w, &mut arena).unwrap() {
+                        Some(pk) => Some(pk),
+                        None => continue,
+                    }
+                }
                 None => None,
             };
             for act in [Identity, Relu, Elu, Tanh, Silu] {

@@ -1346,13 +1346,29 @@ pub struct Features {
     /// the tile state in XCR0 (the process still needs the kernel's
     /// permission: `kernels::amx::permitted`).
     pub amx_int8: bool,
+    /// A CPU whose F16C conversion is slow next to its FMAs: AMD family
+    /// 17h, models 00h to 2Fh (Zen and Zen+). On the Zen 1 EPYC of the
+    /// benchmarks `vcvtph2ps` takes about 3.2 cycles a ymm vector (a C
+    /// probe), so AVX2 widens f16 layers at load there
+    /// (`kernels::packed::F16Blocks`). Models 30h and up (Zen 2) are not
+    /// included: not measured.
+    pub slow_f16c: bool,
 }
 
 /// Feature flags read from CPUID and XCR0 (no std needed).
 pub fn detect() -> Features {
     // SAFETY: CPUID is available on every x86-64 CPU.
     #[allow(unused_unsafe)]
-    let (l1, l7) = unsafe { (__cpuid_count(1, 0), __cpuid_count(7, 0)) };
+    let (l0, l1, l7) = unsafe {
+        (
+            __cpuid_count(0, 0),
+            __cpuid_count(1, 0),
+            __cpuid_count(7, 0),
+        )
+    };
+    // "AuthenticAMD" in EBX, EDX, ECX.
+    let amd = (l0.ebx, l0.edx, l0.ecx) == (0x6874_7541, 0x6974_6e65, 0x444d_4163);
+    let slow_f16c = slow_f16c_signature(amd, l1.eax);
     let fma = l1.ecx & (1 << 12) != 0;
     let osxsave = l1.ecx & (1 << 27) != 0;
     let avx = l1.ecx & (1 << 28) != 0;
@@ -1368,6 +1384,7 @@ pub fn detect() -> Features {
             avx512: false,
             avx512_vnni: false,
             amx_int8: false,
+            slow_f16c,
         };
     }
     // SAFETY: OSXSAVE is set, so XGETBV is available.
@@ -1383,7 +1400,16 @@ pub fn detect() -> Features {
         avx512: has_avx512,
         avx512_vnni: has_avx512 && vnni,
         amx_int8: has_avx512 && vnni && os_amx && amx,
+        slow_f16c,
     }
+}
+
+/// [`Features::slow_f16c`] from the vendor and CPUID leaf 1's EAX (the
+/// processor signature): AMD, family 17h, model below 30h.
+pub fn slow_f16c_signature(amd: bool, eax: u32) -> bool {
+    let family = ((eax >> 8) & 0xF) + ((eax >> 20) & 0xFF);
+    let model = ((eax >> 4) & 0xF) | ((eax >> 12) & 0xF0);
+    amd && family == 0x17 && model < 0x30
 }
 
 #[target_feature(enable = "xsave")]
