@@ -309,11 +309,12 @@ impl<'a> Packed<'a> {
         }
     }
 
-    /// Packs `w` in the layout of `path` into `arena` (packing is plain
-    /// copying; any path's layout can be built on any CPU, and
-    /// [`super::dense_packed`] runs it on any kernels). `Ok(None)`: the path
-    /// runs `w` unpacked. `Err(needed)`: the arena is too small (`needed`
-    /// bytes).
+    /// Packs `w` in the layout of `path` on this CPU ([`F16Blocks::of`]
+    /// picks the f16 blocks) into `arena` (packing is plain copying; any
+    /// path's layout can be built on any CPU with [`Self::pack_with`], and
+    /// [`super::dense_packed`] runs it on any kernels). `Ok(None)`: the
+    /// path runs `w` unpacked. `Err(needed)`: the arena is too small
+    /// (`needed` bytes).
     pub fn pack(
         path: KernelPath,
         w: &Weights<'a>,
