@@ -511,7 +511,7 @@ fn dense_packed_act(
                     return Ok(Some(n));
                 },
                 _ => {
-                    let _ = (q, row_sums, words);
+                    let _ = (q, row_sums, words, groups);
                     let s = quantize_for(path, x, xq);
                     packed::dense_i8_packed(p, xq, s, bias, y)
                 }
