@@ -70,7 +70,8 @@ DREAMFLOW_REQUIRE_KERNELS=neon,neon-dotprod cargo test -p dreamflow-core --targe
 step "core kernel tests (aarch64 without sdot: Cortex-A72 under qemu-user)"
 QEMU_CPU=cortex-a72 DREAMFLOW_REQUIRE_KERNELS=neon cargo test -p dreamflow-core --target aarch64-unknown-linux-gnu --locked --lib kernels::
 
-step "core build (thumbv7em-none-eabihf: no_std, no allocator)"
+step "core build (thumbv7em-none-eabihf: no_std, no allocator; clippy with warnings denied there too)"
+cargo clippy -q -p dreamflow-core -p dreamflow-link --target thumbv7em-none-eabihf --release --locked -- -D warnings
 cargo build -p dreamflow-core --target thumbv7em-none-eabihf --release --locked
 cargo build -p dreamflow-link --target thumbv7em-none-eabihf --release --locked
 (cd firmware_tests/embedded_probe && cargo build --target thumbv7em-none-eabihf --release --locked)
