@@ -67,6 +67,9 @@ step "core tests (aarch64 under qemu-user)"
 # kernel (sdot) must be detected and run.
 DREAMFLOW_REQUIRE_KERNELS=neon,neon-dotprod cargo test -p dreamflow-core --target aarch64-unknown-linux-gnu --locked
 
+step "core clippy (aarch64: the NEON kernels, warnings denied)"
+cargo clippy -q -p dreamflow-core --target aarch64-unknown-linux-gnu --all-targets --locked -- -D warnings
+
 step "core kernel tests (aarch64 without sdot: Cortex-A72 under qemu-user)"
 QEMU_CPU=cortex-a72 DREAMFLOW_REQUIRE_KERNELS=neon cargo test -p dreamflow-core --target aarch64-unknown-linux-gnu --locked --lib kernels::
 
