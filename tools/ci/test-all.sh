@@ -12,7 +12,8 @@
 #   4. the core's tests on aarch64 under qemu-user (NEON kernels; the
 #      kernel suite again on a CPU without sdot, QEMU_CPU=cortex-a72)
 #   5. the core and the link protocol crate built for thumbv7em-none-eabihf
-#      (no_std, no allocator), and a no_std static library linking the core
+#      (no_std, no allocator; clippy with warnings denied there too), and a
+#      no_std static library linking the core
 #   6. the simulator's Python bindings: built with maturin, installed into
 #      the venv, ruff, pytest (shapes, auto-reset, bad inputs, and the same
 #      bytes as the Rust CLI for the same seed and commands)
@@ -66,9 +67,6 @@ step "core tests (aarch64 under qemu-user)"
 # qemu's default CPU has the dot-product instructions: the packed int8
 # kernel (sdot) must be detected and run.
 DREAMFLOW_REQUIRE_KERNELS=neon,neon-dotprod cargo test -p dreamflow-core --target aarch64-unknown-linux-gnu --locked
-
-step "core clippy (aarch64: the NEON kernels, warnings denied)"
-cargo clippy -q -p dreamflow-core --target aarch64-unknown-linux-gnu --all-targets --locked -- -D warnings
 
 step "core kernel tests (aarch64 without sdot: Cortex-A72 under qemu-user)"
 QEMU_CPU=cortex-a72 DREAMFLOW_REQUIRE_KERNELS=neon cargo test -p dreamflow-core --target aarch64-unknown-linux-gnu --locked --lib kernels::

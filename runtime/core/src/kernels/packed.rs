@@ -224,7 +224,8 @@ pub fn i8_groups(path: KernelPath, lanes: usize, cols: usize) -> usize {
 }
 
 /// Packed storage of one layer (see the module doc). Built only by
-/// [`Packed::pack`], so the lengths the SIMD kernels rely on hold.
+/// [`Packed::pack`] and [`Packed::pack_with`], so the lengths the SIMD
+/// kernels rely on hold.
 #[derive(Clone, Copy, Debug)]
 pub struct Packed<'a> {
     rows: usize,
