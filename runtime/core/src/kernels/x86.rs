@@ -669,6 +669,7 @@ unsafe fn set1_ps256(v: f32) -> __m256 {
 fn row_mask16(j0: usize, rows: usize) -> __mmask16 {
     (u32::MAX >> (32 - (rows - j0).min(16))) as __mmask16
 }
+
 /// The 16-lane float epilogue of one block of at most 16 rows (what
 /// [`finish_rows_ps256`] does for 8-lane blocks).
 #[inline]
@@ -690,6 +691,7 @@ unsafe fn finish_rows_ps512(
     _mm512_mask_storeu_ps(y.add(j0), m, _mm512_loadu_ps(lanes.as_ptr()));
     bad.count_ones()
 }
+
 /// [`finish_rows_ps512`] for each of `NB` consecutive blocks of 16 rows
 /// from row `j0` (the epilogue of the 16-lane float kernels' passes).
 #[inline]
