@@ -6,11 +6,14 @@
 
 use crate::weight_file::layout::Activation;
 
-const LOG2E: f32 = core::f32::consts::LOG2_E;
-const LN2_HI: f32 = 0.693_145_75;
-const LN2_LO: f32 = 1.428_606_8e-6;
+/// `log2(e)`, the range reduction's scale.
+pub(crate) const LOG2E: f32 = core::f32::consts::LOG2_E;
+/// `ln 2`'s high part (exact in f32 times any reduced `n`).
+pub(crate) const LN2_HI: f32 = 0.693_145_75;
+/// `ln 2 - LN2_HI`.
+pub(crate) const LN2_LO: f32 = 1.428_606_8e-6;
 /// 1.5 * 2^23: adding and subtracting it rounds to the nearest integer.
-const ROUND_MAGIC: f32 = 12_582_912.0;
+pub(crate) const ROUND_MAGIC: f32 = 12_582_912.0;
 
 /// Branch-free `exp(x)`, input clamped to `[-87, 88]`; relative error below
 /// 2e-7 inside that range.

@@ -10,6 +10,8 @@
 //! and their loop counts depend only on the shapes.
 
 pub mod activation;
+#[cfg(target_arch = "x86_64")]
+mod activation_avx2;
 pub mod fpmode;
 pub mod matrix;
 pub mod numeric;

@@ -18,7 +18,7 @@
 
 use super::matrix::MatRef;
 use super::numeric::{requantize, widen_f16, widen_f32};
-use super::{activation, packed, quantize};
+use super::{activation, activation_avx2, packed, quantize};
 use crate::weight_file::layout::Activation;
 use core::arch::x86_64::*;
 use half::f16;
@@ -582,13 +582,14 @@ macro_rules! dense_float_packed {
 /// is latency-bound; a pass over a whole layer lets the core interleave
 /// the chains of all its vectors (a pass's epilogue had four), which
 /// measured faster there (int8 129.1 -> 125.2 us, f32 about 1 us;
-/// `docs/inference-core.md`). Results are the same bit for bit (the same
-/// operations on the same values). The 16-lane kernels keep it in the
-/// epilogue, as measured on the AVX-512 machine.
+/// `docs/inference-core.md`). SiLU and ELU then run four vectors at a
+/// time, interleaved ([`activation_avx2`]). Results are the same bit for
+/// bit (the same operations on the same values). The 16-lane kernels keep
+/// it in the epilogue, as measured on the AVX-512 machine.
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
 unsafe fn activate_after_layer_avx2(act: Activation, y: &mut [f32]) {
-    activation::apply(act, y)
+    activation_avx2::apply(act, y)
 }
 
 /// The 8-lane float kernels' epilogue for `NB` consecutive blocks of 8
@@ -1290,13 +1291,14 @@ pub unsafe fn quantize_split_avx512(x: &[f32], hi: &mut [u32], lo: &mut [u32]) -
     scale
 }
 
-/// [`activation::apply`] compiled for AVX2 (bit-identical results).
+/// [`activation::apply`] on AVX2, SiLU and ELU interleaved four vectors
+/// at a time ([`activation_avx2`]; bit-identical results).
 ///
 /// # Safety
 /// The CPU supports AVX2, FMA and F16C.
 #[target_feature(enable = "avx2,fma,f16c")]
 pub unsafe fn activate_avx2(act: Activation, v: &mut [f32]) {
-    activation::apply(act, v)
+    activation_avx2::apply(act, v)
 }
 
 /// [`activation::apply`] compiled for AVX-512 (bit-identical results).

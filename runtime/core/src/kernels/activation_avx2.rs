@@ -1,0 +1,257 @@
+//! SiLU and ELU on AVX2, four vectors (32 lanes) at a time, stage by
+//! stage: bit-identical to [`activation::apply`] (the same IEEE operations
+//! on every lane, in the same order), only scheduled differently.
+//!
+//! Why: the exponential of [`activation::exp_fast`] is a chain of about 25
+//! dependent operations. Written one vector at a time, as the compiler
+//! vectorizes [`activation::apply`], the core keeps only a few such chains
+//! in flight and waits on their latency. Here four chains are interleaved
+//! in program order, so the core finds four independent operations at
+//! every step; an empty `asm!` between stages ([`stage_barrier`]) keeps
+//! LLVM's scheduler from regrouping them chain by chain, which it does
+//! otherwise. Four chains measured faster than two or eight (which spill
+//! registers) in a scratch comparison before this module was written. On an AMD EPYC (Zen 1), `cargo run --release -p
+//! dreamflow-bench --example activation_loop` (256 lanes, alternating
+//! rounds): SiLU 1.43x, ELU 1.87x the plain twin compiled for AVX2
+//! (`docs/inference-core.md`). Tanh (the actor's last three outputs), ReLU
+//! and the identity keep [`activation::apply`].
+
+#![allow(unsafe_op_in_unsafe_fn)]
+
+use super::activation;
+use crate::weight_file::layout::Activation;
+use core::arch::x86_64::*;
+
+/// Vectors of 8 lanes per interleaved group.
+const GROUP: usize = 4;
+
+/// Applies `act` to `v` in place: SiLU and ELU in interleaved groups of
+/// [`GROUP`] vectors, the remaining lanes and every other activation with
+/// [`activation::apply`]. Bit-identical to [`activation::apply`] for
+/// every input, NaN and infinities included (`tests`).
+///
+/// # Safety
+/// The CPU supports AVX2, FMA and F16C.
+#[target_feature(enable = "avx2,fma,f16c")]
+pub unsafe fn apply(act: Activation, v: &mut [f32]) {
+    let (groups, rest) = v.as_chunks_mut::<{ 8 * GROUP }>();
+    match act {
+        Activation::Silu => groups.iter_mut().for_each(|g| silu_group(g)),
+        Activation::Elu => groups.iter_mut().for_each(|g| elu_group(g)),
+        _ => return activation::apply(act, v),
+    }
+    activation::apply(act, rest)
+}
+
+#[inline(always)]
+unsafe fn splat(v: f32) -> __m256 {
+    _mm256_set1_ps(v)
+}
+
+// The stages below are plain loops over arrays of vectors, not
+// `array::map` or `array::from_fn`: those are not inlined into a
+// `target_feature` function and turn every stage into a call.
+
+/// Keeps the group's stages in program order. Left alone, LLVM's scheduler
+/// regroups the operations chain by chain (to save registers), which undoes
+/// the interleaving: an empty `asm!` that takes and returns each vector in
+/// its register, with side effects (so the blocks keep their order), pins
+/// every vector's stage `s` before any vector's stage `s + 2`. It emits no
+/// instruction and changes no value.
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn stage_barrier(v: &mut [__m256; GROUP]) {
+    for v in v.iter_mut() {
+        core::arch::asm!(
+            "/* {0} */",
+            inout(ymm_reg) * v,
+            options(nostack, preserves_flags)
+        );
+    }
+}
+
+#[inline(always)]
+unsafe fn load(g: &[f32; 8 * GROUP]) -> [__m256; GROUP] {
+    let mut v = [_mm256_setzero_ps(); GROUP];
+    for (k, v) in v.iter_mut().enumerate() {
+        *v = _mm256_loadu_ps(g.as_ptr().add(8 * k));
+    }
+    v
+}
+
+#[inline(always)]
+unsafe fn store(g: &mut [f32; 8 * GROUP], v: &[__m256; GROUP]) {
+    for (k, v) in v.iter().enumerate() {
+        _mm256_storeu_ps(g.as_mut_ptr().add(8 * k), *v);
+    }
+}
+
+/// `x / (1 + exp_fast(-x))` after `x = max(x, -88)`, as
+/// [`activation::silu_fast`].
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn silu_group(g: &mut [f32; 8 * GROUP]) {
+    let mut x = load(g);
+    let mut e = x;
+    for k in 0..GROUP {
+        // `_mm256_max_ps(x, c)` returns `c` for a NaN `x`, as `f32::max`.
+        x[k] = _mm256_max_ps(x[k], splat(-88.0));
+        e[k] = _mm256_xor_ps(x[k], splat(-0.0));
+    }
+    exp_group(&mut e);
+    for k in 0..GROUP {
+        e[k] = _mm256_div_ps(x[k], _mm256_add_ps(splat(1.0), e[k]));
+    }
+    store(g, &e);
+}
+
+/// `x` where `x > 0`, else `exp_fast(min(x, 0)) - 1`, as
+/// [`activation::elu_fast`].
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn elu_group(g: &mut [f32; 8 * GROUP]) {
+    let x = load(g);
+    let mut e = x;
+    for k in 0..GROUP {
+        // `_mm256_min_ps(x, 0)` returns 0 for a NaN `x`, as `f32::min`.
+        e[k] = _mm256_min_ps(x[k], _mm256_setzero_ps());
+    }
+    exp_group(&mut e);
+    for k in 0..GROUP {
+        let positive = _mm256_cmp_ps::<_CMP_GT_OQ>(x[k], _mm256_setzero_ps());
+        e[k] = _mm256_blendv_ps(_mm256_sub_ps(e[k], splat(1.0)), x[k], positive);
+    }
+    store(g, &e);
+}
+
+/// [`activation::exp_fast`] in place on [`GROUP`] vectors, each stage on
+/// all of them before the next.
+#[inline(always)]
+unsafe fn exp_group(v: &mut [__m256; GROUP]) {
+    use activation::{LN2_HI, LN2_LO, LOG2E, ROUND_MAGIC};
+    let mut shifted = *v;
+    for k in 0..GROUP {
+        v[k] = _mm256_min_ps(_mm256_max_ps(v[k], splat(-87.0)), splat(88.0));
+        shifted[k] = _mm256_add_ps(_mm256_mul_ps(v[k], splat(LOG2E)), splat(ROUND_MAGIC));
+    }
+    stage_barrier(&mut shifted);
+    let mut r = *v;
+    let mut scale = *v;
+    for k in 0..GROUP {
+        let n = _mm256_sub_ps(shifted[k], splat(ROUND_MAGIC));
+        let hi = _mm256_sub_ps(v[k], _mm256_mul_ps(n, splat(LN2_HI)));
+        r[k] = _mm256_sub_ps(hi, _mm256_mul_ps(n, splat(LN2_LO)));
+        // 2^n from the low mantissa bits of `shifted`: `(n + 127) << 23`.
+        let biased = _mm256_add_epi32(
+            _mm256_castps_si256(shifted[k]),
+            _mm256_set1_epi32(127i32.wrapping_sub(0x4B40_0000)),
+        );
+        scale[k] = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(biased));
+    }
+    stage_barrier(&mut r);
+    let mut p = r;
+    for k in 0..GROUP {
+        p[k] = _mm256_add_ps(splat(1.0 / 120.0), _mm256_mul_ps(r[k], splat(1.0 / 720.0)));
+    }
+    stage_barrier(&mut p);
+    for c in [1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        for k in 0..GROUP {
+            p[k] = _mm256_add_ps(splat(c), _mm256_mul_ps(r[k], p[k]));
+        }
+        stage_barrier(&mut p);
+    }
+    for k in 0..GROUP {
+        v[k] = _mm256_mul_ps(p[k], scale[k]);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::KernelPath;
+    use proptest::prelude::*;
+    use std::{eprintln, vec, vec::Vec};
+
+    const ACTS: [Activation; 5] = [
+        Activation::Identity,
+        Activation::Relu,
+        Activation::Elu,
+        Activation::Tanh,
+        Activation::Silu,
+    ];
+
+    /// Runs both and compares every lane bit for bit; `None` without AVX2.
+    fn differing(act: Activation, v: &[f32]) -> Option<usize> {
+        if !KernelPath::Avx2.is_supported() {
+            return None;
+        }
+        let mut fast = v.to_vec();
+        // SAFETY: the path's features were detected above.
+        unsafe { apply(act, &mut fast) };
+        let mut plain = v.to_vec();
+        activation::apply(act, &mut plain);
+        Some(
+            fast.iter()
+                .zip(&plain)
+                .filter(|(a, b)| a.to_bits() != b.to_bits())
+                .count(),
+        )
+    }
+
+    #[test]
+    fn bit_identical_on_edge_values() {
+        let mut v = vec![
+            f32::NAN,
+            -f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.0,
+            -0.0,
+            1e-40,
+            -1e-40,
+            f32::MIN_POSITIVE,
+            f32::MAX,
+            f32::MIN,
+            87.0,
+            -87.0,
+            87.5,
+            -87.5,
+            88.0,
+            -88.0,
+            88.5,
+            -88.5,
+            9.0,
+            -9.0,
+            1e-30,
+        ];
+        // Every 2^20-th bit pattern, then a length with a ragged tail.
+        v.extend((0..4096u32).map(|i| f32::from_bits(i << 20)));
+        v.extend((0..37).map(|i| i as f32 * 0.37 - 7.0));
+        for act in ACTS {
+            let Some(bad) = differing(act, &v) else {
+                eprintln!("SKIP activation_avx2: this CPU has no AVX2 + FMA + F16C");
+                return;
+            };
+            assert_eq!(bad, 0, "{act:?}: {bad} of {} lanes differ", v.len());
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn bit_identical_on_random_lanes(
+            bits in proptest::collection::vec(any::<u32>(), 0..200),
+            scale in -100.0f32..100.0,
+            act in 0usize..5,
+        ) {
+            // Half raw bit patterns, half values in the activations' range.
+            let v: Vec<f32> = bits
+                .iter()
+                .enumerate()
+                .map(|(i, &b)| if i % 2 == 0 { f32::from_bits(b) } else { (b as f32 / u32::MAX as f32 - 0.5) * scale })
+                .collect();
+            if let Some(bad) = differing(ACTS[act], &v) {
+                prop_assert_eq!(bad, 0);
+            }
+        }
+    }
+}
