@@ -12,7 +12,9 @@
 //! [`capacity`] at compile time; every fallible step returns a typed error;
 //! the tick's instruction path does not depend on input values; non-finite
 //! inputs never become non-finite commands. `unsafe` lives only in the SIMD
-//! kernel modules (`kernels/x86.rs`, `kernels/neon.rs`).
+//! kernel modules (`kernels/x86.rs`, `kernels/activation_avx2.rs`,
+//! `kernels/amx.rs`, `kernels/neon.rs`) and in `kernels/mod.rs`'s calls
+//! into them.
 
 #![no_std]
 #![deny(missing_docs)]

@@ -3,7 +3,9 @@
 //! the AVX2 path's interleaved kernel (`kernels::activate`, which runs
 //! `kernels/activation_avx2.rs`), in alternating rounds in one process,
 //! pinned to CPU 1. Prints the median ns per call and per 8-lane vector of
-//! each and their ratio, after checking that both give the same bits.
+//! each and their ratio, after checking that both give the same bits. A
+//! call's time includes refilling the 256 inputs (a 1 KiB copy, the same
+//! for both).
 //!
 //! `cargo run --release -p dreamflow-bench --example activation_loop [-- rounds]`
 
@@ -27,7 +29,8 @@ fn main() {
     let rounds: usize = std::env::args()
         .nth(1)
         .and_then(|s| s.parse().ok())
-        .unwrap_or(20);
+        .unwrap_or(20usize)
+        .max(1);
     pin_to_cpu(1);
     // A layer's worth of pre-activations in [-6.5, 6.5].
     let base: Vec<f32> = (0..256)

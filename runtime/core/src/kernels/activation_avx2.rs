@@ -10,11 +10,12 @@
 //! every step; an empty `asm!` between stages ([`stage_barrier`]) keeps
 //! LLVM's scheduler from regrouping them chain by chain, which it does
 //! otherwise. Four chains measured faster than two or eight (which spill
-//! registers) in a scratch comparison before this module was written. On an AMD EPYC (Zen 1), `cargo run --release -p
-//! dreamflow-bench --example activation_loop` (256 lanes, alternating
-//! rounds): SiLU 1.43x, ELU 1.87x the plain twin compiled for AVX2
-//! (`docs/inference-core.md`). Tanh (the actor's last three outputs), ReLU
-//! and the identity keep [`activation::apply`].
+//! registers) in a scratch comparison before this module was written. On
+//! an AMD EPYC (Zen 1), `cargo run --release -p dreamflow-bench --example
+//! activation_loop` (256 lanes, alternating rounds): SiLU 1.43x, ELU 1.87x
+//! the plain twin compiled for AVX2 (`docs/inference-core.md`). Tanh (the
+//! actor's last three outputs), ReLU and the identity keep
+//! [`activation::apply`].
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
@@ -36,13 +37,22 @@ const GROUP: usize = 4;
 pub unsafe fn apply(act: Activation, v: &mut [f32]) {
     let (groups, rest) = v.as_chunks_mut::<{ 8 * GROUP }>();
     match act {
-        Activation::Silu => groups.iter_mut().for_each(|g| silu_group(g)),
-        Activation::Elu => groups.iter_mut().for_each(|g| elu_group(g)),
+        Activation::Silu => {
+            for g in groups {
+                silu_group(g)
+            }
+        }
+        Activation::Elu => {
+            for g in groups {
+                elu_group(g)
+            }
+        }
         _ => return activation::apply(act, v),
     }
     activation::apply(act, rest)
 }
 
+/// `v` in all 8 lanes.
 #[inline(always)]
 unsafe fn splat(v: f32) -> __m256 {
     _mm256_set1_ps(v)
@@ -61,28 +71,30 @@ unsafe fn splat(v: f32) -> __m256 {
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
 unsafe fn stage_barrier(v: &mut [__m256; GROUP]) {
-    for v in v.iter_mut() {
+    for lanes in v.iter_mut() {
         core::arch::asm!(
             "/* {0} */",
-            inout(ymm_reg) * v,
-            options(nostack, preserves_flags)
+            inout(ymm_reg) * lanes,
+            options(nomem, nostack, preserves_flags)
         );
     }
 }
 
+/// The group's lanes as [`GROUP`] vectors.
 #[inline(always)]
 unsafe fn load(g: &[f32; 8 * GROUP]) -> [__m256; GROUP] {
     let mut v = [_mm256_setzero_ps(); GROUP];
-    for (k, v) in v.iter_mut().enumerate() {
-        *v = _mm256_loadu_ps(g.as_ptr().add(8 * k));
+    for (k, lanes) in v.iter_mut().enumerate() {
+        *lanes = _mm256_loadu_ps(g.as_ptr().add(8 * k));
     }
     v
 }
 
+/// [`GROUP`] vectors back into the group's lanes.
 #[inline(always)]
 unsafe fn store(g: &mut [f32; 8 * GROUP], v: &[__m256; GROUP]) {
-    for (k, v) in v.iter().enumerate() {
-        _mm256_storeu_ps(g.as_mut_ptr().add(8 * k), *v);
+    for (k, lanes) in v.iter().enumerate() {
+        _mm256_storeu_ps(g.as_mut_ptr().add(8 * k), *lanes);
     }
 }
 
@@ -180,22 +192,35 @@ mod tests {
         Activation::Silu,
     ];
 
-    /// Runs both and compares every lane bit for bit; `None` without AVX2.
-    fn differing(act: Activation, v: &[f32]) -> Option<usize> {
-        if !KernelPath::Avx2.is_supported() {
-            return None;
+    /// Whether this CPU runs the AVX2 path. Where CI requires the path
+    /// (`DREAMFLOW_REQUIRE_KERNELS`, as the kernel suites read it), a
+    /// missing path fails instead of skipping.
+    fn supported() -> bool {
+        let ok = KernelPath::Avx2.is_supported();
+        if !ok {
+            let required = std::env::var("DREAMFLOW_REQUIRE_KERNELS").unwrap_or_default();
+            assert!(
+                !required
+                    .split(',')
+                    .any(|p| p.trim() == KernelPath::Avx2.name()),
+                "kernel path avx2 is required (DREAMFLOW_REQUIRE_KERNELS) but not detected"
+            );
+            eprintln!("SKIP activation_avx2: this CPU has no AVX2 + FMA + F16C");
         }
+        ok
+    }
+
+    /// Runs both on `v` and returns the first lane whose bits differ, as
+    /// (index, input, interleaved, plain).
+    fn first_difference(act: Activation, v: &[f32]) -> Option<(usize, f32, f32, f32)> {
         let mut fast = v.to_vec();
-        // SAFETY: the path's features were detected above.
+        // SAFETY: callers checked `supported()`.
         unsafe { apply(act, &mut fast) };
         let mut plain = v.to_vec();
         activation::apply(act, &mut plain);
-        Some(
-            fast.iter()
-                .zip(&plain)
-                .filter(|(a, b)| a.to_bits() != b.to_bits())
-                .count(),
-        )
+        (0..v.len())
+            .find(|&i| fast[i].to_bits() != plain[i].to_bits())
+            .map(|i| (i, v[i], fast[i], plain[i]))
     }
 
     #[test]
@@ -227,12 +252,16 @@ mod tests {
         // Every 2^20-th bit pattern, then a length with a ragged tail.
         v.extend((0..4096u32).map(|i| f32::from_bits(i << 20)));
         v.extend((0..37).map(|i| i as f32 * 0.37 - 7.0));
+        if !supported() {
+            return;
+        }
         for act in ACTS {
-            let Some(bad) = differing(act, &v) else {
-                eprintln!("SKIP activation_avx2: this CPU has no AVX2 + FMA + F16C");
-                return;
-            };
-            assert_eq!(bad, 0, "{act:?}: {bad} of {} lanes differ", v.len());
+            assert_eq!(
+                first_difference(act, &v),
+                None,
+                "{act:?} of {} lanes",
+                v.len()
+            );
         }
     }
 
@@ -247,10 +276,16 @@ mod tests {
             let v: Vec<f32> = bits
                 .iter()
                 .enumerate()
-                .map(|(i, &b)| if i % 2 == 0 { f32::from_bits(b) } else { (b as f32 / u32::MAX as f32 - 0.5) * scale })
+                .map(|(i, &b)| {
+                    if i % 2 == 0 {
+                        f32::from_bits(b)
+                    } else {
+                        (b as f32 / u32::MAX as f32 - 0.5) * scale
+                    }
+                })
                 .collect();
-            if let Some(bad) = differing(ACTS[act], &v) {
-                prop_assert_eq!(bad, 0);
+            if supported() {
+                prop_assert_eq!(first_difference(ACTS[act], &v), None);
             }
         }
     }

@@ -1,6 +1,7 @@
 //! x86-64 SIMD kernels: AVX2 + FMA + F16C (256-bit) and AVX-512 F/BW
-//! (512-bit). This module and `neon.rs` hold the core's only `unsafe`: the
-//! intrinsics and raw-pointer loads. Safety rests on two facts checked by
+//! (512-bit). This module, `activation_avx2.rs`, `amx.rs` and `neon.rs`
+//! hold the core's only `unsafe` (with `kernels/mod.rs`'s calls into
+//! them): the intrinsics and raw-pointer loads. Safety rests on two facts checked by
 //! the caller (`kernels::dense`): the CPU has the features (the path was
 //! detected or checked with [`super::KernelPath::is_supported`]), and every
 //! row `j < rows` has `cols` readable elements at `data[j * stride..]`, `x`
