@@ -25,7 +25,7 @@
 //! A peer that cannot run prints a `SKIP` line with the reason.
 
 use dreamflow_bench::disturbances::{time_sample, Disturbances, SplitSamples};
-use dreamflow_bench::probes::{self, Peaks, Probe};
+use dreamflow_bench::probes::{self, ClockRange, Peaks, Probe};
 use dreamflow_bench::{
     cpu_model, macs_per_tick, pin_to_cpu, svg, us, weight_bytes_per_tick, write_section, Stats,
 };
@@ -462,6 +462,8 @@ fn main() {
         &python, &script, &cache, &dfw[0], &normal, &hist0, per_round,
     );
     let t_rounds = Instant::now();
+    let mut clock = ClockRange::default();
+    clock.probe();
     for _ in 0..ROUNDS {
         for c in configs.iter_mut() {
             let inputs = if c.subnormal { &subnormal } else { &normal };
@@ -477,6 +479,7 @@ fn main() {
             }
         }
         peaks.keep_best(Peaks::measure(probe_kib));
+        clock.probe();
     }
     // Read bandwidth against buffer size: where the L2 runs out (the f32
     // tick's unique weights are close to its size).
@@ -560,6 +563,7 @@ fn main() {
          ({rust_secs:.0} s for all rounds with the probes), \
          pinned to the same CPU.\n\n\
          CPU: {}. Kernel path: {}. ONNX Runtime: {ort_version}. tract-onnx 0.23.10. {torch_info}.\n\n\
+         {}\n\n\
          Command: `cargo bench -p dreamflow-bench --bench peers`\n\n\
          Probes (this run, on the pinned CPU, the best of 11 runs of each: one before the rounds and one after each; each run the best of 5): L2-resident read bandwidth {:.1} GB/s ({probe_kib} KiB buffer, {l2_text}, {}); \
          f32 FMA peak {}; int8 peak {}. Bandwidth floor = weight bytes read per tick / read bandwidth \
@@ -575,6 +579,7 @@ fn main() {
         per_round * ROUNDS,
         cpu_model(),
         path.name(),
+        clock.describe(),
         bw.rate / 1e9,
         bw.how,
         gmacs(&fma),

@@ -9,6 +9,7 @@
 //! (`DREAMFLOW_BENCH_TICKS=N` changes the samples per configuration).
 
 use dreamflow_bench::disturbances::{time_sample, Disturbances, SplitSamples};
+use dreamflow_bench::probes::ClockRange;
 use dreamflow_bench::{
     cpu_model, macs_per_tick, pin_to_cpu, us, weight_bytes_per_tick, write_section, Stats,
 };
@@ -116,7 +117,10 @@ fn main() {
     }
     // Interrupts and context switches on this thread, counted per sample.
     let (mut counters, counted) = Disturbances::open_described();
-    // Interleave: every round runs each configuration for `per_round` ticks.
+    // Interleave: every round runs each configuration for `per_round` ticks;
+    // the clock is probed before the rounds and after each.
+    let mut clock = ClockRange::default();
+    clock.probe();
     for _ in 0..ROUNDS {
         for c in configs.iter_mut() {
             let inputs = if c.subnormal {
@@ -131,6 +135,7 @@ fn main() {
                 c.samples.push(dt, disturbed);
             }
         }
+        clock.probe();
     }
     // The scalar reference, for scale (fewer samples: it is slow).
     let mut reference = Policy::with_path(&files[0], KernelPath::Reference).unwrap();
@@ -171,13 +176,14 @@ fn main() {
         "Full tick at the paper's sizes ({macs} multiply-adds: map 30x20, latent 128, context 32, \
          history 10x14, CFM 161-256-256-128 x K=10 with its 32 context columns once a tick, actor 160-256-128-3), seeded test-fixture \
          weights, {} ticks per configuration in {ROUNDS} interleaved rounds, {pin}.\n\n\
-         CPU: {}.\n\n\
+         CPU: {}. {}\n\n\
          Command: `cargo bench -p dreamflow-bench --bench tick`\n\n\
          {counted}\n\n\
          | weights | kernels | median (us) | p99 (us) | max (us) | mean (us) | undisturbed p99 (us) | disturbed samples | GMAC/s | weight bytes read | GB/s | median vs f32 portable |\n\
          |---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
         per_round * ROUNDS,
-        cpu_model()
+        cpu_model(),
+        clock.describe()
     ));
     for (((dtype, path, subnormal, s), b), q) in stats.iter().zip(&bytes).zip(&quiet) {
         let kernels = if *subnormal {

@@ -1,14 +1,16 @@
 //! A loop of ticks for one dtype and kernel path, for profiling (`perf
 //! record` on it) and for quick comparisons of kernel changes: the tick
 //! median over a fixed time, then the median of each stage called in
-//! sequence (as `benches/tick.rs` does). Same fixture and inputs as the
-//! tick benchmark; pinned to CPU 1.
+//! sequence (as `benches/tick.rs` does), and the clock probed before and
+//! after (`probes::clock`). Same fixture and inputs as the tick benchmark;
+//! pinned to CPU 1.
 //!
 //! `cargo run --release -p dreamflow-bench --example tick_loop -- <f32|f16|int8> <path> [seconds]`
 //! (path: a `KernelPath` name, e.g. `amx-int8`, `avx512-vnni`).
 
 use dreamflow_bench::disturbances::{time_sample, Disturbances, SplitSamples};
 use dreamflow_bench::pin_to_cpu;
+use dreamflow_bench::probes::ClockRange;
 use dreamflow_core::{Dtype, KernelPath, Policy, WeightFile};
 use dreamflow_testkit::fixture::{paper_spec, FloatModel, InputGen};
 use dreamflow_testkit::AlignedBuf;
@@ -33,6 +35,9 @@ fn main() {
     };
     let secs: f64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(2.0);
     pin_to_cpu(1);
+    // The clock before and after (a shared VM's moves with its host).
+    let mut clock = ClockRange::default();
+    clock.probe();
     let model = FloatModel::seeded(paper_spec(1), 1);
     let buf = AlignedBuf::new(&model.to_dfw(dtype));
     let file = WeightFile::parse(buf.bytes()).expect("fixture parses");
@@ -92,11 +97,14 @@ fn main() {
         .iter_mut()
         .map(|v| format!("{:.2}", median_us(v)))
         .collect();
+    clock.probe();
     println!(
-        "{} {}: tick median {tick:.2} us, p99 {p99:.1} us ({:.2}x; {n} ticks), {undisturbed} | encode / context / predict / act medians {} us",
+        "{} {}: tick median {tick:.2} us, p99 {p99:.1} us ({:.2}x; {n} ticks), {undisturbed} | encode / context / predict / act medians {} us | clock {:.2} to {:.2} GHz",
         dtype.name(),
         path.name(),
         p99 / tick,
-        s.join(" / ")
+        s.join(" / "),
+        clock.low / 1e9,
+        clock.high / 1e9
     );
 }

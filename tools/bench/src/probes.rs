@@ -1,7 +1,9 @@
 //! Machine probes for the floors the peers benchmark reports: the read
 //! bandwidth of a buffer that stays in L2, and the peak multiply-add rates
-//! of f32 FMA and int8 dot-product (VNNI) instructions on one core. Each
-//! probe runs on the calling thread (pin it first) and reports the best of
+//! of f32 FMA and int8 dot-product (VNNI) instructions on one core; and the
+//! core's clock, which on a shared VM moves with the host's load and is
+//! what makes absolute times of different runs incomparable. Each probe
+//! runs on the calling thread (pin it first) and reports the best of
 //! several repetitions, the rate the core reaches when nothing disturbs it.
 
 use std::hint::black_box;
@@ -137,6 +139,108 @@ pub fn vnni_peak() -> Option<Probe> {
         }
     }
     None
+}
+
+/// The core's clock in Hz, from a chain of dependent integer adds (one a
+/// cycle on every x86-64 and aarch64 core: each add waits for the one
+/// before), best of 5; `None` on other architectures.
+pub fn clock() -> Option<Probe> {
+    // Iterations of 100 chained adds each: 2 M adds, about 1 ms, a call.
+    const ITERS: u64 = 20_000;
+    #[cfg(target_arch = "x86_64")]
+    fn chain(iters: u64) -> f64 {
+        let (mut x, mut n) = (0u64, iters);
+        // SAFETY: register arithmetic only; no memory, no stack.
+        unsafe {
+            std::arch::asm!(
+                "2:",
+                ".rept 100",
+                "add {x}, 1",
+                ".endr",
+                "dec {n}",
+                "jnz 2b",
+                x = inout(reg) x,
+                n = inout(reg) n,
+                options(nomem, nostack),
+            );
+        }
+        black_box((x, n));
+        (iters * 100) as f64
+    }
+    #[cfg(target_arch = "aarch64")]
+    fn chain(iters: u64) -> f64 {
+        let (mut x, mut n) = (0u64, iters);
+        // SAFETY: register arithmetic only; no memory, no stack.
+        unsafe {
+            std::arch::asm!(
+                "2:",
+                ".rept 100",
+                "add {x}, {x}, #1",
+                ".endr",
+                "subs {n}, {n}, #1",
+                "b.ne 2b",
+                x = inout(reg) x,
+                n = inout(reg) n,
+                options(nomem, nostack),
+            );
+        }
+        black_box((x, n));
+        (iters * 100) as f64
+    }
+    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+    {
+        Some(Probe {
+            rate: best(5, || chain(ITERS)),
+            how: "a chain of dependent integer adds, one a cycle",
+        })
+    }
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    {
+        let _ = ITERS;
+        None
+    }
+}
+
+/// The lowest and highest clock of several [`clock`] probes taken through
+/// a run (between its rounds), in Hz.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ClockRange {
+    /// Lowest probe, Hz (0 before the first).
+    pub low: f64,
+    /// Highest probe, Hz.
+    pub high: f64,
+    /// Probes taken.
+    pub probes: usize,
+}
+
+impl ClockRange {
+    /// Takes one more [`clock`] probe (none where it is `None`).
+    pub fn probe(&mut self) {
+        if let Some(p) = clock() {
+            self.low = if self.probes == 0 {
+                p.rate
+            } else {
+                self.low.min(p.rate)
+            };
+            self.high = self.high.max(p.rate);
+            self.probes += 1;
+        }
+    }
+
+    /// One sentence for a benchmark's header.
+    pub fn describe(&self) -> String {
+        if self.probes == 0 {
+            return "Clock: not probed on this architecture.".to_string();
+        }
+        format!(
+            "Clock (a chain of dependent integer adds, one a cycle; {} probes between the rounds, each the best of 5): \
+             {:.2} to {:.2} GHz. On a shared VM it moves with the host's load: compare runs by ratios, \
+             or by times scaled by the clock.",
+            self.probes,
+            self.low / 1e9,
+            self.high / 1e9
+        )
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
