@@ -118,7 +118,8 @@ fn main() {
     // Interrupts and context switches on this thread, counted per sample.
     let (mut counters, counted) = Disturbances::open_described();
     // Interleave: every round runs each configuration for `per_round` ticks;
-    // the clock is probed before the rounds and after each.
+    // the clock is probed before the rounds, after each, and after the
+    // reference and the stage breakdown below.
     let mut clock = ClockRange::default();
     clock.probe();
     for _ in 0..ROUNDS {
@@ -158,6 +159,8 @@ fn main() {
         .map(|c| weight_bytes_per_tick(&c.policy))
         .collect();
     let stage_table = stage_breakdown(&files, &dtypes, &inputs, per_round * ROUNDS / 4);
+    // The reference and the stages ran after the rounds: one more probe.
+    clock.probe();
     let quiet: Vec<Option<(Stats, usize)>> = configs
         .iter_mut()
         .map(|c| c.samples.quiet_stats(counters.is_some()))

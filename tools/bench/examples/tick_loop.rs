@@ -99,12 +99,11 @@ fn main() {
         .collect();
     clock.probe();
     println!(
-        "{} {}: tick median {tick:.2} us, p99 {p99:.1} us ({:.2}x; {n} ticks), {undisturbed} | encode / context / predict / act medians {} us | clock {:.2} to {:.2} GHz",
+        "{} {}: tick median {tick:.2} us, p99 {p99:.1} us ({:.2}x; {n} ticks), {undisturbed} | encode / context / predict / act medians {} us | clock {}",
         dtype.name(),
         path.name(),
         p99 / tick,
         s.join(" / "),
-        clock.low / 1e9,
-        clock.high / 1e9
+        clock.range()
     );
 }

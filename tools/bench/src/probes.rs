@@ -141,9 +141,11 @@ pub fn vnni_peak() -> Option<Probe> {
     None
 }
 
-/// The core's clock in Hz, from a chain of dependent integer adds (one a
-/// cycle on every x86-64 and aarch64 core: each add waits for the one
-/// before), best of 5; `None` on other architectures.
+/// The core's clock in Hz, from a chain of dependent register-register
+/// integer adds (one a cycle: each add waits for the one before), best of
+/// 5; `None` on other architectures. The addend is a register, not an
+/// immediate: Intel cores from Golden Cove on fold small immediate adds at
+/// register rename, which would read several adds a cycle.
 pub fn clock() -> Option<Probe> {
     // Iterations of 100 chained adds each: 2 M adds, about 1 ms, a call.
     const ITERS: u64 = 20_000;
@@ -155,12 +157,13 @@ pub fn clock() -> Option<Probe> {
             std::arch::asm!(
                 "2:",
                 ".rept 100",
-                "add {x}, 1",
+                "add {x}, {one}",
                 ".endr",
                 "dec {n}",
                 "jnz 2b",
                 x = inout(reg) x,
                 n = inout(reg) n,
+                one = in(reg) 1u64,
                 options(nomem, nostack),
             );
         }
@@ -175,12 +178,13 @@ pub fn clock() -> Option<Probe> {
             std::arch::asm!(
                 "2:",
                 ".rept 100",
-                "add {x}, {x}, #1",
+                "add {x}, {x}, {one}",
                 ".endr",
                 "subs {n}, {n}, #1",
                 "b.ne 2b",
                 x = inout(reg) x,
                 n = inout(reg) n,
+                one = in(reg) 1u64,
                 options(nomem, nostack),
             );
         }
@@ -191,7 +195,7 @@ pub fn clock() -> Option<Probe> {
     {
         Some(Probe {
             rate: best(5, || chain(ITERS)),
-            how: "a chain of dependent integer adds, one a cycle",
+            how: "a chain of dependent register adds, one a cycle",
         })
     }
     #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
@@ -202,7 +206,7 @@ pub fn clock() -> Option<Probe> {
 }
 
 /// The lowest and highest clock of several [`clock`] probes taken through
-/// a run (between its rounds), in Hz.
+/// a run (before its rounds and after each), in Hz.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct ClockRange {
     /// Lowest probe, Hz (0 before the first).
@@ -227,18 +231,26 @@ impl ClockRange {
         }
     }
 
+    /// `low to high GHz`, or `not probed` without a probe.
+    pub fn range(&self) -> String {
+        if self.probes == 0 {
+            "not probed".to_string()
+        } else {
+            format!("{:.2} to {:.2} GHz", self.low / 1e9, self.high / 1e9)
+        }
+    }
+
     /// One sentence for a benchmark's header.
     pub fn describe(&self) -> String {
         if self.probes == 0 {
             return "Clock: not probed on this architecture.".to_string();
         }
         format!(
-            "Clock (a chain of dependent integer adds, one a cycle; {} probes between the rounds, each the best of 5): \
-             {:.2} to {:.2} GHz. On a shared VM it moves with the host's load: compare runs by ratios, \
+            "Clock (a chain of dependent register adds, one a cycle; {} probes through the run: before the rounds, after each and, in the tick bench, after the last table; each the best of 5): \
+             {}. On a shared VM it moves with the host's load: compare runs by ratios, \
              or by times scaled by the clock.",
             self.probes,
-            self.low / 1e9,
-            self.high / 1e9
+            self.range()
         )
     }
 }
