@@ -149,42 +149,25 @@ pub fn vnni_peak() -> Option<Probe> {
 pub fn clock() -> Option<Probe> {
     // Iterations of 100 chained adds each: 2 M adds, about 1 ms, a call.
     const ITERS: u64 = 20_000;
-    #[cfg(target_arch = "x86_64")]
+    /// `iters` times 100 chained adds; returns the adds done.
+    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
     fn chain(iters: u64) -> f64 {
         let (mut x, mut n) = (0u64, iters);
         // SAFETY: register arithmetic only; no memory, no stack.
+        #[cfg(target_arch = "x86_64")]
         unsafe {
             std::arch::asm!(
-                "2:",
-                ".rept 100",
-                "add {x}, {one}",
-                ".endr",
-                "dec {n}",
-                "jnz 2b",
-                x = inout(reg) x,
-                n = inout(reg) n,
-                one = in(reg) 1u64,
+                "2:", ".rept 100", "add {x}, {one}", ".endr", "dec {n}", "jnz 2b",
+                x = inout(reg) x, n = inout(reg) n, one = in(reg) 1u64,
                 options(nomem, nostack),
             );
         }
-        black_box((x, n));
-        (iters * 100) as f64
-    }
-    #[cfg(target_arch = "aarch64")]
-    fn chain(iters: u64) -> f64 {
-        let (mut x, mut n) = (0u64, iters);
-        // SAFETY: register arithmetic only; no memory, no stack.
+        // SAFETY: as above.
+        #[cfg(target_arch = "aarch64")]
         unsafe {
             std::arch::asm!(
-                "2:",
-                ".rept 100",
-                "add {x}, {x}, {one}",
-                ".endr",
-                "subs {n}, {n}, #1",
-                "b.ne 2b",
-                x = inout(reg) x,
-                n = inout(reg) n,
-                one = in(reg) 1u64,
+                "2:", ".rept 100", "add {x}, {x}, {one}", ".endr", "subs {n}, {n}, #1", "b.ne 2b",
+                x = inout(reg) x, n = inout(reg) n, one = in(reg) 1u64,
                 options(nomem, nostack),
             );
         }
@@ -246,7 +229,7 @@ impl ClockRange {
             return "Clock: not probed on this architecture.".to_string();
         }
         format!(
-            "Clock (a chain of dependent register adds, one a cycle; {} probes through the run: before the rounds, after each and, in the tick bench, after the last table; each the best of 5): \
+            "Clock (a chain of dependent register adds, one a cycle; {} probes through the run, from before the first round to its end, each the best of 5): \
              {}. On a shared VM it moves with the host's load: compare runs by ratios, \
              or by times scaled by the clock.",
             self.probes,

@@ -182,7 +182,7 @@ mod tests {
     use super::*;
     use crate::kernels::KernelPath;
     use proptest::prelude::*;
-    use std::{eprintln, vec, vec::Vec};
+    use std::{vec, vec::Vec};
 
     const ACTS: [Activation; 5] = [
         Activation::Identity,
@@ -192,22 +192,10 @@ mod tests {
         Activation::Silu,
     ];
 
-    /// Whether this CPU runs the AVX2 path. Where CI requires the path
-    /// (`DREAMFLOW_REQUIRE_KERNELS`, as the kernel suites read it), a
-    /// missing path fails instead of skipping.
+    /// Whether this CPU runs the AVX2 path (skips, or fails where CI
+    /// requires the path, as the kernel suites do).
     fn supported() -> bool {
-        let ok = KernelPath::Avx2.is_supported();
-        if !ok {
-            let required = std::env::var("DREAMFLOW_REQUIRE_KERNELS").unwrap_or_default();
-            assert!(
-                !required
-                    .split(',')
-                    .any(|p| p.trim() == KernelPath::Avx2.name()),
-                "kernel path avx2 is required (DREAMFLOW_REQUIRE_KERNELS) but not detected"
-            );
-            eprintln!("SKIP activation_avx2: this CPU has no AVX2 + FMA + F16C");
-        }
-        ok
+        crate::kernels::tests::supported_or_skip(KernelPath::Avx2)
     }
 
     /// Runs both on `v` and returns the first lane whose bits differ, as

@@ -293,25 +293,29 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
     }
 }
 
+/// Whether this CPU runs `path`; if not, prints a SKIP line, or fails
+/// where CI requires the path: CI lists the paths this machine must run
+/// (from its CPU flags) in `DREAMFLOW_REQUIRE_KERNELS`.
+pub(super) fn supported_or_skip(path: KernelPath) -> bool {
+    let ok = path.is_supported();
+    if !ok {
+        let required = std::env::var("DREAMFLOW_REQUIRE_KERNELS").unwrap_or_default();
+        assert!(
+            !required.split(',').any(|p| p.trim() == path.name()),
+            "kernel path {path:?} is required (DREAMFLOW_REQUIRE_KERNELS) but not detected"
+        );
+        std::eprintln!("SKIP: kernel path {path:?} not supported on this CPU");
+    }
+    ok
+}
+
 macro_rules! kernel_suite {
     ($mod_name:ident, $path:expr) => {
         mod $mod_name {
             use super::*;
 
             fn supported() -> bool {
-                let ok = $path.is_supported();
-                if !ok {
-                    // CI lists the paths this machine must run (from its
-                    // CPU flags), so a missing path fails there.
-                    let required = std::env::var("DREAMFLOW_REQUIRE_KERNELS").unwrap_or_default();
-                    assert!(
-                        !required.split(',').any(|p| p.trim() == $path.name()),
-                        "kernel path {:?} is required (DREAMFLOW_REQUIRE_KERNELS) but not detected",
-                        $path
-                    );
-                    std::eprintln!("SKIP: kernel path {:?} not supported on this CPU", $path);
-                }
-                ok
+                supported_or_skip($path)
             }
 
             proptest! {
