@@ -13,7 +13,10 @@
 - **TorchScript** (`exported/policy.pt`; detected by content:
   `torch.jit.load` succeeds): the scripted module is exported to an ONNX
   graph in memory (`torch.onnx.export`, TorchScript exporter) and read as
-  above; the check executes the TorchScript module itself.
+  above; the check executes the TorchScript module itself. Needs torch
+  below 2.16, which removed TorchScript; with a newer torch a TorchScript
+  archive (a zip holding `constants.pkl` and `code/`) is refused with a
+  `SourceError` that says so, and other `.pt` files read as before.
 - **A module object** (Python API, `from_module`): likewise, executed as
   the module itself.
 - **rsl_rl checkpoints**: `model_state_dict` of an `ActorCritic`
@@ -31,6 +34,7 @@ from __future__ import annotations
 import io
 import re
 import warnings
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -367,17 +371,41 @@ def from_module(module, width: int, label: str = "module", kind: str = "module")
     return ActorSource(kind, label, layers, _torch_forward(module), notes)
 
 
+def is_torchscript_archive(path: str | Path) -> bool:
+    """Whether the zip in `path` is a TorchScript archive (`torch.jit.save`:
+    it holds `constants.pkl` and a `code/` folder, which `torch.save`'s
+    zips of pickled objects do not)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+    except (zipfile.BadZipFile, OSError):
+        return False
+    return any(n.endswith("/constants.pkl") or "/code/" in n for n in names)
+
+
 def load_torchscript(path: str | Path):
     """The TorchScript module in `path`, or None when it is not one (a
-    pickled state dict: `torch.jit.load` refuses it)."""
+    pickled state dict: `torch.jit.load` refuses it). On a torch without
+    TorchScript (2.16 removed `torch.jit.load`) a TorchScript archive is a
+    `SourceError` that says so, and any other zip is None (read as a state
+    dict, as before)."""
     try:
         import torch
     except ImportError:
         return None
+    load = getattr(torch.jit, "load", None)
+    if load is None:
+        if is_torchscript_archive(path):
+            raise SourceError(
+                f"{path}: a TorchScript archive, which torch {torch.__version__} cannot read "
+                "(torch 2.16 removed TorchScript): install torch < 2.16 "
+                "(`pip install 'torch<2.16'`), or export the policy to ONNX"
+            )
+        return None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # torch.jit deprecation notices
-            return torch.jit.load(str(path), map_location="cpu")
+            return load(str(path), map_location="cpu")
     except (RuntimeError, ValueError):
         return None
 

@@ -433,3 +433,23 @@ def test_a_runtime_that_differs_from_the_file_fails_the_conversion(tmp_path, exp
     assert code == 1 and "runtime check failed: generated z_e: max |err| 1.0" in err, err
     assert not out.exists()
     assert rep["verification"]["sets"]["generated"]["z_e"]["file_ok"] is False  # the report is still written
+
+
+def test_without_torchscript_an_archive_is_refused_by_reason_and_a_checkpoint_still_converts(
+    tmp_path, exported, dreamflow_bin, monkeypatch, capsys
+):
+    """torch 2.16 removed TorchScript (`torch.jit.load` among it): a
+    TorchScript archive must then be refused with that reason, and a
+    `torch.save` checkpoint (also a zip) must still convert."""
+    d, _ = exported
+    assert sources.is_torchscript_archive(d / "policy.pt")
+    assert not sources.is_torchscript_archive(d / "model_999.pt")
+    assert not sources.is_torchscript_archive(d / "base.pt")
+    monkeypatch.delattr(torch.jit, "load")
+    code, _ = _convert(d / "policy.pt", d / "base.pt", tmp_path / "ts.dfw", dreamflow_bin)
+    err = capsys.readouterr().err
+    assert code == 1 and "torch 2.16 removed TorchScript" in err and "Traceback" not in err, err
+    code, rep = _convert(d / "model_999.pt", d / "base.pt", tmp_path / "ckpt.dfw", dreamflow_bin)
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert rep["source"]["kind"] == "rsl_rl"
