@@ -38,11 +38,14 @@ if [ ! -x "$VENV/bin/python" ]; then
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install -q --upgrade pip
 fi
-echo "setup: pip install -e model_export[torch,onnx,dev,train] into $VENV"
-"$VENV/bin/pip" install -q -e "model_export[torch,onnx,dev,train]"
+# Versions pinned by tools/ci/python-constraints.txt (the set that last
+# passed CI), ranges by model_export/pyproject.toml.
+CONSTRAINTS="tools/ci/python-constraints.txt"
+echo "setup: pip install -e model_export[torch,onnx,dev,train] into $VENV (constraints: $CONSTRAINTS)"
+"$VENV/bin/pip" install -q -c "$CONSTRAINTS" -e "model_export[torch,onnx,dev,train]"
 # maturin builds the simulator's Python bindings (tools/sim/python).
 "$VENV/bin/python" -c 'import maturin' 2>/dev/null || {
   echo "setup: pip install maturin into $VENV"
-  "$VENV/bin/pip" install -q "maturin>=1.5,<2"
+  "$VENV/bin/pip" install -q -c "$CONSTRAINTS" "maturin>=1.5,<2"
 }
 echo "setup: ok"
