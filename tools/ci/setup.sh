@@ -26,7 +26,8 @@ rustup component list --installed | grep -q '^rustfmt' || rustup component add r
 rustup component list --installed | grep -q '^clippy' || rustup component add clippy
 
 if rustup toolchain list | grep -q '^nightly'; then
-  command -v cargo-fuzz >/dev/null || { echo "setup: cargo install cargo-fuzz"; cargo install cargo-fuzz --locked -q; }
+  # cargo-fuzz pinned to the version that last passed CI (0.13.2, 2026-12-19).
+  command -v cargo-fuzz >/dev/null || { echo "setup: cargo install cargo-fuzz 0.13.2"; cargo install cargo-fuzz --version 0.13.2 --locked -q; }
 else
   echo "setup: WARNING: no nightly toolchain; the fuzz smoke run will be skipped"
 fi
