@@ -378,7 +378,7 @@ def is_torchscript_archive(path: str | Path) -> bool:
     try:
         with zipfile.ZipFile(path) as z:
             names = z.namelist()
-    except (zipfile.BadZipFile, OSError):
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, UnicodeError):
         return False
     return any(n.endswith("/constants.pkl") or "/code/" in n for n in names)
 
@@ -393,7 +393,7 @@ def load_torchscript(path: str | Path):
         import torch
     except ImportError:
         return None
-    load = getattr(torch.jit, "load", None)
+    load = getattr(getattr(torch, "jit", None), "load", None)
     if load is None:
         if is_torchscript_archive(path):
             raise SourceError(

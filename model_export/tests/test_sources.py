@@ -448,7 +448,10 @@ def test_without_torchscript_an_archive_is_refused_by_reason_and_a_checkpoint_st
     monkeypatch.delattr(torch.jit, "load")
     code, _ = _convert(d / "policy.pt", d / "base.pt", tmp_path / "ts.dfw", dreamflow_bin)
     err = capsys.readouterr().err
-    assert code == 1 and "torch 2.16 removed TorchScript" in err and "Traceback" not in err, err
+    # The `SourceError` line itself (not the catch-all for other exceptions), and no output file.
+    assert code == 1 and err.startswith(f"error: {d / 'policy.pt'}: a TorchScript archive"), err
+    assert "torch 2.16 removed TorchScript" in err, err
+    assert not (tmp_path / "ts.dfw").exists()
     code, rep = _convert(d / "model_999.pt", d / "base.pt", tmp_path / "ckpt.dfw", dreamflow_bin)
     err = capsys.readouterr().err
     assert code == 0, err
