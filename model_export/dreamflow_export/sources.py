@@ -15,7 +15,7 @@
   graph in memory (`torch.onnx.export`, TorchScript exporter) and read as
   above; the check executes the TorchScript module itself. Needs torch
   below 2.16, which removed TorchScript; with a newer torch a TorchScript
-  archive (a zip holding `constants.pkl` and `code/`) is refused with a
+  archive (a zip holding `constants.pkl` or `code/`) is refused with a
   `SourceError` that says so, and other `.pt` files read as before.
 - **A module object** (Python API, `from_module`): likewise, executed as
   the module itself.
@@ -372,9 +372,9 @@ def from_module(module, width: int, label: str = "module", kind: str = "module")
 
 
 def is_torchscript_archive(path: str | Path) -> bool:
-    """Whether the zip in `path` is a TorchScript archive (`torch.jit.save`:
-    it holds `constants.pkl` and a `code/` folder, which `torch.save`'s
-    zips of pickled objects do not)."""
+    """Whether the zip in `path` is a TorchScript archive (`torch.jit.save`
+    writes `constants.pkl` and a `code/` folder; either one marks it, and
+    `torch.save`'s zips of pickled objects hold neither)."""
     try:
         with zipfile.ZipFile(path) as z:
             names = z.namelist()
