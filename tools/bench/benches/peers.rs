@@ -500,7 +500,17 @@ fn main() {
         read: bw,
         fma,
         vnni,
+        f16: f16_cvt,
     } = peaks;
+    let f16_text = f16_cvt.map_or("not measured (no AVX-512)".into(), |(z, y)| {
+        format!(
+            "{:.1} G values/s on 16 lanes ({}), {:.1} on 8 lanes ({})",
+            z.rate / 1e9,
+            z.how,
+            y.rate / 1e9,
+            y.how
+        )
+    });
     let rust_secs = t_rounds.elapsed().as_secs_f64();
     let mut rows: Vec<Row> = configs
         .into_iter()
@@ -566,7 +576,7 @@ fn main() {
          {}\n\n\
          Command: `cargo bench -p dreamflow-bench --bench peers`\n\n\
          Probes (this run, on the pinned CPU, the best of 11 runs of each: one before the rounds and one after each; each run the best of 5): L2-resident read bandwidth {:.1} GB/s ({probe_kib} KiB buffer, {l2_text}, {}); \
-         f32 FMA peak {}; int8 peak {}. Bandwidth floor = weight bytes read per tick / read bandwidth \
+         f32 FMA peak {}; int8 peak {}; f16 conversion with an FMA {f16_text}. Bandwidth floor = weight bytes read per tick / read bandwidth \
          (f32 {:.2} MB: {:.1} us; f16 {:.2} MB: {:.1} us; int8 {:.2} MB: {:.1} us); compute floor = \
          multiply-adds / peak (f32 and f16 on the FMA peak: {}; int8 on the int8 peak: {}). \
          Share = floor / median. Read bandwidth by buffer size (GB/s, best of 3, after the rounds): {}; \

@@ -112,10 +112,12 @@ pub fn fma_peak() -> Option<Probe> {
     None
 }
 
-/// Peak int8 multiply-adds per second of the instruction the int8 kernels
-/// run: `vpdpbusd` (AVX-512 VNNI), else `vpmaddwd` + `vpaddd` on ymm (the
-/// exact 15-bit-code multiply of the AVX2 pair kernel); `None` on a CPU
-/// with neither.
+/// Peak int8 multiply-adds per second of the int8 kernels, each an int8
+/// weight times a 15-bit activation code: `vpdpbusd` (AVX-512 VNNI), which
+/// multiplies bytes, so the kernels run it twice per multiply-add (the
+/// code's high and low bytes) and the rate is half its byte products'; else
+/// `vpmaddwd` + `vpaddd` on ymm (the exact 15-bit-code multiply of the
+/// AVX2 pair kernel); `None` on a CPU with neither.
 pub fn vnni_peak() -> Option<Probe> {
     #[cfg(target_arch = "x86_64")]
     {
@@ -123,10 +125,10 @@ pub fn vnni_peak() -> Option<Probe> {
             && std::arch::is_x86_feature_detected!("avx512bw")
         {
             // SAFETY: avx512vnni and avx512bw were detected above.
-            let rate = best(5, || unsafe { x86::vnni_avx512(4_000_000) });
+            let rate = best(5, || unsafe { x86::vnni_avx512(4_000_000) }) / 2.0;
             return Some(Probe {
                 rate,
-                how: "vpdpbusd zmm, 12 independent chains",
+                how: "vpdpbusd zmm, 12 independent chains; two per multiply-add of a 15-bit code",
             });
         }
         if std::arch::is_x86_feature_detected!("avx2") {
@@ -136,6 +138,40 @@ pub fn vnni_peak() -> Option<Probe> {
                 rate,
                 how: "vpmaddwd + vpaddd ymm, 12 independent chains",
             });
+        }
+    }
+    None
+}
+
+/// f16 to f32 conversion rate with an FMA on each converted vector (the
+/// inner step of the f16 kernels), in values per second, from an
+/// L1-resident buffer: `(16 lanes, 8 lanes)`, i.e. `vcvtph2ps zmm` and
+/// `vcvtph2ps ymm` (`None` without AVX-512; the 8-lane one alone on AVX2
+/// is not probed). Zen 4 converts more values a cycle on ymm
+/// (`kernels::packed::F16Blocks::MixedHalves`).
+pub fn f16_conversion() -> Option<(Probe, Probe)> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("f16c")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            let buf: Vec<u16> = (0..256u16).map(|i| 0x3C00 + i).collect();
+            // SAFETY: avx512f, f16c and fma were detected above; `buf`
+            // holds the 192 values each round reads.
+            let zmm = best(5, || unsafe { x86::cvt_fma_avx512(&buf, 400_000) });
+            // SAFETY: as above.
+            let ymm = best(5, || unsafe { x86::cvt_fma_avx2(&buf, 400_000) });
+            return Some((
+                Probe {
+                    rate: zmm,
+                    how: "vcvtph2ps zmm + vfmadd231ps zmm, 12 independent chains",
+                },
+                Probe {
+                    rate: ymm,
+                    how: "vcvtph2ps ymm + vfmadd231ps ymm, 12 independent chains",
+                },
+            ));
         }
     }
     None
@@ -300,6 +336,56 @@ mod x86 {
         (iters * 12 * 16) as f64
     }
 
+    /// `iters` rounds of 12 f16 vectors of 16 lanes (`buf[..192]`) each
+    /// converted and multiplied into its own accumulator; returns the
+    /// values converted.
+    #[target_feature(enable = "avx512f,f16c,fma")]
+    pub unsafe fn cvt_fma_avx512(buf: &[u16], iters: usize) -> f64 {
+        assert!(buf.len() >= 192);
+        let mut acc = [_mm512_set1_ps(0.0); 12];
+        let x = _mm512_set1_ps(core::hint::black_box(1e-7));
+        let p = core::hint::black_box(buf.as_ptr());
+        for _ in 0..iters {
+            for (k, a) in acc.iter_mut().enumerate() {
+                // SAFETY: `buf` holds 192 values (asserted).
+                let h = unsafe { _mm256_loadu_si256(p.add(k * 16).cast()) };
+                *a = _mm512_fmadd_ps(_mm512_cvtph_ps(h), x, *a);
+            }
+        }
+        let mut s = _mm512_setzero_ps();
+        for a in acc {
+            s = _mm512_add_ps(s, a);
+        }
+        core::hint::black_box(_mm512_reduce_add_ps(s));
+        (iters * 12 * 16) as f64
+    }
+
+    /// [`cvt_fma_avx512`] in 8 lanes: `iters` rounds of 12 f16 vectors of
+    /// 8 lanes (`buf[..96]`); returns the values converted.
+    #[target_feature(enable = "avx2,f16c,fma")]
+    pub unsafe fn cvt_fma_avx2(buf: &[u16], iters: usize) -> f64 {
+        assert!(buf.len() >= 96);
+        let mut acc = [_mm256_set1_ps(0.0); 12];
+        let x = _mm256_set1_ps(core::hint::black_box(1e-7));
+        let p = core::hint::black_box(buf.as_ptr());
+        for _ in 0..iters {
+            for (k, a) in acc.iter_mut().enumerate() {
+                // SAFETY: `buf` holds 96 values (asserted).
+                let h = unsafe { _mm_loadu_si128(p.add(k * 8).cast()) };
+                *a = _mm256_fmadd_ps(_mm256_cvtph_ps(h), x, *a);
+            }
+        }
+        let mut out = 0f32;
+        for a in acc {
+            let mut v = [0f32; 8];
+            // SAFETY: `v` holds 8 floats.
+            unsafe { _mm256_storeu_ps(v.as_mut_ptr(), a) };
+            out += v.iter().sum::<f32>();
+        }
+        core::hint::black_box(out);
+        (iters * 12 * 8) as f64
+    }
+
     /// `iters` rounds of 12 independent ymm FMAs; returns the MACs done.
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn fma_avx2(iters: usize) -> f64 {
@@ -375,6 +461,9 @@ pub struct Peaks {
     pub fma: Option<Probe>,
     /// int8 peak ([`vnni_peak`]: VNNI, else AVX2 `vpmaddwd`), MAC/s.
     pub vnni: Option<Probe>,
+    /// f16 conversion with an FMA, 16 and 8 lanes ([`f16_conversion`]),
+    /// values/s.
+    pub f16: Option<(Probe, Probe)>,
 }
 
 impl Peaks {
@@ -384,6 +473,7 @@ impl Peaks {
             read: read_bandwidth(kib),
             fma: fma_peak(),
             vnni: vnni_peak(),
+            f16: f16_conversion(),
         }
     }
 
@@ -401,6 +491,14 @@ impl Peaks {
                 (None, b) => *a = b,
                 _ => {}
             }
+        }
+        match (self.f16.as_mut(), other.f16) {
+            (Some((a16, a8)), Some((b16, b8))) => {
+                pick(a16, b16);
+                pick(a8, b8);
+            }
+            (None, b) => self.f16 = b,
+            _ => {}
         }
     }
 }

@@ -383,6 +383,7 @@ fn dense_packed_act(
             wide,
             narrow,
             wide_blocks,
+            halves,
         } => match (path, p.lanes()) {
             // SAFETY: `Kernels` proves AVX-512; `Packed::pack` sized both
             // parts for 16 lanes; lengths checked above.
@@ -392,6 +393,7 @@ fn dense_packed_act(
                     wide,
                     narrow,
                     wide_blocks,
+                    halves,
                     rows,
                     cols,
                     x,
@@ -418,7 +420,7 @@ fn dense_packed_act(
                 )))
             },
             _ => {
-                let _ = (wide, narrow, wide_blocks);
+                let _ = (wide, narrow, wide_blocks, halves);
                 packed::dense_float_packed(p, x, bias, y);
                 Ok(None)
             }

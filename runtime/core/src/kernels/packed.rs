@@ -17,15 +17,17 @@
 //!   zero (their results are never stored).
 //! - **f16 on x86, partly widened** (`F16Mixed`): the first
 //!   [`f16_wide_blocks`] row blocks widened to f32 at load (exact; half of
-//!   them on AVX-512, three quarters on AVX2), the rest kept f16, both in
-//!   the block layout above. The kernel runs wide and f16 blocks together
-//!   in each pass over the columns ([`f16_mix`]: two and two on AVX-512,
-//!   three and one on AVX2): the f16 blocks are bound by the conversion
-//!   (`vcvtph2ps`), the f32 blocks by the cache's bandwidth, and
-//!   interleaved the two limits overlap. Every row's sum is the same
-//!   sequence of FMAs on the same values as the f16 layout, so results are
-//!   bit-identical to it (tested); the layer takes 1.5 (AVX-512) or 1.75
-//!   (AVX2) times its f16 bytes.
+//!   them on AVX-512, a quarter on AVX-512 on AMD
+//!   ([`F16Blocks::MixedHalves`]), three quarters on AVX2), the rest kept
+//!   f16, both in the block layout above. The kernel runs wide and f16
+//!   blocks together in each pass over the columns ([`f16_mix`]: two and
+//!   two on AVX-512, one and three on AMD, three and one on AVX2): the
+//!   f16 blocks are bound by the conversion (`vcvtph2ps`), the f32 blocks
+//!   by the cache's bandwidth, and interleaved the two limits overlap.
+//!   Every row's sum is the same sequence of FMAs on the same values as
+//!   the f16 layout, so results are bit-identical to it (tested); the
+//!   layer takes 1.5 (AVX-512), 1.25 (AVX-512 on AMD) or 1.75 (AVX2)
+//!   times its f16 bytes.
 //! - **f16 on AVX2, wholly widened** (`F16Blocks::Wide`, stored as
 //!   `PackedData::F32`): on a CPU whose conversion is slow next to its FMAs
 //!   (AMD Zen and Zen+: `x86::Features::slow_f16c`) every block is widened
@@ -155,6 +157,12 @@ pub enum F16Blocks {
     /// paths (AVX2 and the AVX-512 ones), whose kernels interleave the
     /// widened and the f16 blocks.
     Mixed,
+    /// Partly widened at load like [`Self::Mixed`], a quarter of the
+    /// blocks instead of half in 16 lanes, the f16 blocks converted in
+    /// 8-lane halves: the AVX-512 paths on an AMD CPU
+    /// (`x86::Features::f16_halves`, detected here, at load). In 8 lanes
+    /// it is [`Self::Mixed`].
+    MixedHalves,
     /// Widened to f32 at load ([`PackedData::F32`], run by the f32
     /// kernel): AVX2 on a CPU whose F16C conversion is slow
     /// (`x86::Features::slow_f16c`, detected here, at load).
@@ -166,10 +174,25 @@ impl F16Blocks {
     pub fn of(path: KernelPath) -> Self {
         match path {
             KernelPath::Avx2 if slow_f16c() => Self::Wide,
+            p if p.has_avx512() && f16_halves() => Self::MixedHalves,
             p if p == KernelPath::Avx2 || p.has_avx512() => Self::Mixed,
             _ => Self::Narrow,
         }
     }
+
+    /// Whether f16 layers are partly widened ([`PackedData::F16Mixed`]).
+    pub fn is_mixed(self) -> bool {
+        matches!(self, Self::Mixed | Self::MixedHalves)
+    }
+}
+
+/// Whether this CPU converts f16 faster in 8-lane halves (see
+/// [`F16Blocks::MixedHalves`]).
+fn f16_halves() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return super::x86::detect().f16_halves;
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 /// Whether this CPU's F16C conversion is slow (see [`F16Blocks::Wide`]).
@@ -181,15 +204,26 @@ fn slow_f16c() -> bool {
 }
 
 /// Wide (f32) and f16 blocks per pass of the partly widened f16 kernel in
-/// `lanes` lanes: two and two on AVX-512 (16 lanes); on AVX2 (8 lanes)
+/// `lanes` lanes: on AVX-512 (16 lanes) [`F16_MIXED_AVX512`], or
+/// [`F16_HALVES_AVX512`] for [`F16Blocks::MixedHalves`]; on AVX2 (8 lanes)
 /// [`F16_MIXED_AVX2`].
-pub fn f16_mix(lanes: usize) -> (usize, usize) {
-    if lanes == 8 {
-        F16_MIXED_AVX2
-    } else {
-        (2, 2)
+pub fn f16_mix(lanes: usize, f16: F16Blocks) -> (usize, usize) {
+    match (lanes, f16) {
+        (8, _) => F16_MIXED_AVX2,
+        (_, F16Blocks::MixedHalves) => F16_HALVES_AVX512,
+        _ => F16_MIXED_AVX512,
     }
 }
+
+/// Wide and f16 blocks per pass of the 16-lane partly widened f16 kernel,
+/// the f16 blocks converted 16 lanes at a time (chosen on the Intel Xeon
+/// of the earlier benchmarks).
+pub const F16_MIXED_AVX512: (usize, usize) = (2, 2);
+
+/// Wide and f16 blocks per pass of the 16-lane kernel whose f16 blocks are
+/// converted in 8-lane halves ([`F16Blocks::MixedHalves`];
+/// `docs/inference-core.md` says how it was chosen).
+pub const F16_HALVES_AVX512: (usize, usize) = (1, 3);
 
 /// Wide and f16 blocks per pass of the 8-lane (AVX2) partly widened f16
 /// kernel (`docs/inference-core.md` says how it was chosen).
@@ -197,8 +231,8 @@ pub const F16_MIXED_AVX2: (usize, usize) = (3, 1);
 
 /// How many of the `blocks` row blocks of an f16 layer in `lanes` lanes
 /// are widened at load: the share [`f16_mix`] gives, rounded down.
-pub fn f16_wide_blocks(lanes: usize, blocks: usize) -> usize {
-    let (w, n) = f16_mix(lanes);
+pub fn f16_wide_blocks(lanes: usize, f16: F16Blocks, blocks: usize) -> usize {
+    let (w, n) = f16_mix(lanes, f16);
     blocks * w / (w + n)
 }
 
@@ -252,6 +286,9 @@ pub enum PackedData<'a> {
         narrow: &'a [f16],
         /// Number of widened blocks.
         wide_blocks: usize,
+        /// Whether the 16-lane kernel converts the f16 blocks in 8-lane
+        /// halves ([`F16Blocks::MixedHalves`]).
+        halves: bool,
     },
     /// int8 weights widened to i16 in column pairs (the 8-lane `vpmaddwd`
     /// layout), per-row scales.
@@ -292,8 +329,8 @@ impl<'a> Packed<'a> {
         match w {
             Weights::F32(_) => chunk_bytes::<f32>(padded * cols),
             Weights::F16(_) => match f16 {
-                F16Blocks::Mixed => {
-                    let wide = f16_wide_blocks(lanes, blocks);
+                F16Blocks::Mixed | F16Blocks::MixedHalves => {
+                    let wide = f16_wide_blocks(lanes, f16, blocks);
                     chunk_bytes::<f32>(wide * lanes * cols)
                         + chunk_bytes::<f16>((blocks - wide) * lanes * cols)
                 }
@@ -345,8 +382,8 @@ impl<'a> Packed<'a> {
             Weights::F16(m) if f16 == F16Blocks::Wide => {
                 PackedData::F32(pack_float_as(m, lanes, blocks, arena, widen_f16).ok_or(needed)?)
             }
-            Weights::F16(m) if f16 == F16Blocks::Mixed => {
-                let wide_blocks = f16_wide_blocks(lanes, blocks);
+            Weights::F16(m) if f16.is_mixed() => {
+                let wide_blocks = f16_wide_blocks(lanes, f16, blocks);
                 let split = (wide_blocks * lanes).min(rows);
                 let wide = arena
                     .take::<f32>(wide_blocks * lanes * cols)
@@ -363,6 +400,7 @@ impl<'a> Packed<'a> {
                     wide,
                     narrow,
                     wide_blocks,
+                    halves: f16 == F16Blocks::MixedHalves,
                 }
             }
             Weights::F16(m) => PackedData::F16(pack_float(m, lanes, blocks, arena).ok_or(needed)?),
@@ -528,6 +566,7 @@ pub fn dense_float_packed(p: &Packed<'_>, x: &[f32], bias: &[f32], y: &mut [f32]
                     wide,
                     narrow,
                     wide_blocks,
+                    ..
                 } => match b.checked_sub(wide_blocks) {
                     None => wide[base + i * lanes],
                     Some(nb) => widen_f16(narrow[nb * cols * lanes + r + i * lanes]),

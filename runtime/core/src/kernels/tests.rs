@@ -68,16 +68,18 @@ fn run(path: KernelPath, w: &Weights<'_>, p: &Problem) -> Vec<f32> {
 /// Layouts the packed kernels are checked in: 4 lanes (NEON f32), 8 lanes
 /// (AVX2 floats and int8 pairs, NEON f16) and 16 lanes (AVX-512 floats, the VNNI int8
 /// groups, which NEON's `sdot` also reads, the AMX tiles' padded groups),
-/// each with the f16 blocks its path packs ([`F16Blocks::of`]), and AVX2's
-/// f16 both partly and wholly widened (whatever this CPU would pick).
+/// each with the f16 blocks its path packs ([`F16Blocks::of`]), AVX2's
+/// f16 both partly and wholly widened and AVX-512's f16 with half or a
+/// quarter of the blocks widened (whatever this CPU would pick).
 /// Packing is plain copying, so every layout is built on every CPU (NEON
 /// int8 except on aarch64 without `sdot`); a path without a kernel for it
 /// runs the safe packed loops.
-const PACK_LAYOUTS: [Layout; 5] = [
+const PACK_LAYOUTS: [Layout; 6] = [
     (KernelPath::Neon, F16Blocks::Narrow),
     (KernelPath::Avx2, F16Blocks::Mixed),
     (KernelPath::Avx2, F16Blocks::Wide),
     (KernelPath::Avx512Vnni, F16Blocks::Mixed),
+    (KernelPath::Avx512Vnni, F16Blocks::MixedHalves),
     (KernelPath::AmxInt8, F16Blocks::Mixed),
 ];
 
@@ -85,18 +87,20 @@ const PACK_LAYOUTS: [Layout; 5] = [
 type Layout = (KernelPath, F16Blocks);
 
 /// The layout's name in messages: its path's, `avx2-wide-f16` for the
-/// wholly widened f16.
+/// wholly widened f16, `avx512-f16-halves` for the quarter-widened one.
 fn layout_name((path, f16): Layout) -> &'static str {
     match f16 {
         F16Blocks::Wide => "avx2-wide-f16",
+        F16Blocks::MixedHalves => "avx512-f16-halves",
         _ => path.name(),
     }
 }
 
-/// Whether `layout` is one of its own for `w`: the wholly widened f16
-/// layout differs from the partly widened one only for f16 weights.
+/// Whether `layout` is one of its own for `w`: the wholly widened and the
+/// quarter-widened f16 layouts differ from the partly widened ones only
+/// for f16 weights.
 fn distinct(layout: Layout, w: &Weights<'_>) -> bool {
-    layout.1 != F16Blocks::Wide || matches!(w, Weights::F16(_))
+    matches!(layout.1, F16Blocks::Mixed | F16Blocks::Narrow) || matches!(w, Weights::F16(_))
 }
 
 /// `w` packed in `layout` and run on `path`'s kernels, or `None` when that
@@ -640,7 +644,13 @@ fn f16_widening_follows_the_cpu() {
         F16Blocks::Mixed
     };
     assert_eq!(F16Blocks::of(KernelPath::Avx2), want);
-    assert_eq!(F16Blocks::of(KernelPath::Avx512), F16Blocks::Mixed);
+    let want = if x86::detect().f16_halves {
+        F16Blocks::MixedHalves
+    } else {
+        F16Blocks::Mixed
+    };
+    assert_eq!(F16Blocks::of(KernelPath::Avx512), want);
+    assert_eq!(F16Blocks::of(KernelPath::Avx512Vnni), want);
     assert_eq!(F16Blocks::of(KernelPath::Neon), F16Blocks::Narrow);
 }
 

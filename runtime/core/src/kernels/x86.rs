@@ -821,11 +821,80 @@ unsafe fn blocks_mixed_avx512(
     a
 }
 
-/// f16 dense layer on the half-widened 16-lane layout (`kernels::packed`,
-/// `F16Mixed`): two wide and two f16 blocks at a time, then the blocks
-/// left one at a time with the f32 and f16 packed block loops; each block
-/// finished like the other float kernels (bias, non-finite count, `act`
-/// in registers: [`finish_rows_ps512`]). Returns the count.
+/// `W` widened (f32) and `N` f16 blocks of 16 rows in one pass over the
+/// columns, the f16 blocks converted and multiplied in 8-lane halves
+/// (`kernels::packed`, `F16Blocks::MixedHalves`): on Zen 4 `vcvtph2ps`
+/// converts 1.15 times the values a cycle on ymm that it does on zmm
+/// (docs/inference-core.md). Each lane's sum is the sequence
+/// `blocks_f16_avx512` forms (even and odd columns, then their sum), so
+/// results are bit-identical to the f16 layout.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+unsafe fn blocks_halves_avx512<const W: usize, const N: usize>(
+    wide: *const f32,
+    narrow: *const f16,
+    bs: usize,
+    cols: usize,
+    xp: *const f32,
+) -> ([__m512; W], [__m512; N]) {
+    let (mut a, mut c) = ([zero_ps512(); W], [zero_ps512(); W]);
+    // Per f16 block: the even and odd columns' sums of its two halves.
+    let (mut e, mut f) = ([[zero_ps256(); 2]; N], [[zero_ps256(); 2]; N]);
+    let mut i = 0;
+    while i + 2 <= cols {
+        let x0 = set1_ps512(*xp.add(i));
+        let x1 = set1_ps512(*xp.add(i + 1));
+        let (y0, y1) = (_mm512_castps512_ps256(x0), _mm512_castps512_ps256(x1));
+        for k in 0..W {
+            let r = wide.add(k * bs + i * 16);
+            a[k] = fma_ps512(ld_f32x16(r), x0, a[k]);
+            c[k] = fma_ps512(ld_f32x16(r.add(16)), x1, c[k]);
+        }
+        for k in 0..N {
+            let h = narrow.add(k * bs + i * 16);
+            e[k][0] = fma_ps256(ld_f16x8(h), y0, e[k][0]);
+            e[k][1] = fma_ps256(ld_f16x8(h.add(8)), y0, e[k][1]);
+            f[k][0] = fma_ps256(ld_f16x8(h.add(16)), y1, f[k][0]);
+            f[k][1] = fma_ps256(ld_f16x8(h.add(24)), y1, f[k][1]);
+        }
+        i += 2;
+    }
+    if i < cols {
+        let x0 = set1_ps512(*xp.add(i));
+        let y0 = _mm512_castps512_ps256(x0);
+        for (k, a) in a.iter_mut().enumerate() {
+            *a = fma_ps512(ld_f32x16(wide.add(k * bs + i * 16)), x0, *a);
+        }
+        for (k, e) in e.iter_mut().enumerate() {
+            let h = narrow.add(k * bs + i * 16);
+            e[0] = fma_ps256(ld_f16x8(h), y0, e[0]);
+            e[1] = fma_ps256(ld_f16x8(h.add(8)), y0, e[1]);
+        }
+    }
+    for (a, c) in a.iter_mut().zip(c) {
+        *a = add_ps512(*a, c);
+    }
+    let mut n = [zero_ps512(); N];
+    for ((n, e), f) in n.iter_mut().zip(e).zip(f) {
+        let lo = add_ps256(e[0], f[0]);
+        let hi = add_ps256(e[1], f[1]);
+        *n = _mm512_castpd_ps(_mm512_insertf64x4(
+            _mm512_castpd256_pd512(_mm256_castps_pd(lo)),
+            _mm256_castps_pd(hi),
+            1,
+        ));
+    }
+    (a, n)
+}
+
+/// f16 dense layer on the partly widened 16-lane layout (`kernels::packed`,
+/// `F16Mixed`): two wide and two f16 blocks at a time, or with `halves`
+/// one wide and three f16 blocks converted in 8-lane halves
+/// ([`blocks_halves_avx512`]); then the blocks left one at a time with
+/// the f32 and f16 block loops; each block finished like the other float
+/// kernels (bias, non-finite count, `act` in registers:
+/// [`finish_rows_ps512`]). Returns the count. Results do not depend on
+/// `halves` (every row's sum is the same FMAs).
 ///
 /// # Safety
 /// The CPU supports AVX-512 F and BW; `wide` holds `wide_blocks * 16 *
@@ -837,6 +906,7 @@ pub unsafe fn dense_f16_mixed_avx512(
     wide: &[f32],
     narrow: &[f16],
     wide_blocks: usize,
+    halves: bool,
     rows: usize,
     cols: usize,
     x: &[f32],
@@ -855,6 +925,22 @@ pub unsafe fn dense_f16_mixed_avx512(
         y.as_mut_ptr(),
     );
     let (mut w, mut n) = (0, 0);
+    if halves {
+        const W: usize = packed::F16_HALVES_AVX512.0;
+        const N: usize = packed::F16_HALVES_AVX512.1;
+        while w + W <= wide_blocks && n + N <= narrow_blocks {
+            let (aw, an) =
+                blocks_halves_avx512::<W, N>(wp.add(w * bs), np.add(n * bs), bs, cols, xp);
+            for (k, v) in aw.into_iter().enumerate() {
+                nonfinite += finish_rows_ps512(v, bp, yp, (w + k) * 16, rows, act);
+            }
+            for (k, v) in an.into_iter().enumerate() {
+                nonfinite += finish_rows_ps512(v, bp, yp, (wide_blocks + n + k) * 16, rows, act);
+            }
+            w += W;
+            n += N;
+        }
+    }
     while w + 2 <= wide_blocks && n + 2 <= narrow_blocks {
         let acc = blocks_mixed_avx512(wp.add(w * bs), np.add(n * bs), bs, cols, xp);
         for (k, v) in acc.into_iter().enumerate() {
@@ -874,7 +960,11 @@ pub unsafe fn dense_f16_mixed_avx512(
         w += 1;
     }
     while n < narrow_blocks {
-        let [v] = blocks_f16_avx512::<1>(np.add(n * bs), bs, cols, xp);
+        let v = if halves {
+            blocks_halves_avx512::<0, 1>(wp, np.add(n * bs), bs, cols, xp).1[0]
+        } else {
+            blocks_f16_avx512::<1>(np.add(n * bs), bs, cols, xp)[0]
+        };
         nonfinite += finish_rows_ps512(v, bp, yp, (wide_blocks + n) * 16, rows, act);
         n += 1;
     }
@@ -1358,6 +1448,13 @@ pub struct Features {
     /// (`kernels::packed::F16Blocks`). Models 30h and up (Zen 2) are not
     /// included: not measured.
     pub slow_f16c: bool,
+    /// An AMD CPU with AVX-512 (`avx512` above: Zen 4 and later), where
+    /// `vcvtph2ps` converts more f16 values a cycle on ymm than on zmm
+    /// (Zen 4 splits 512-bit operations in two): the AVX-512 paths then
+    /// pack f16 layers with a quarter of their blocks widened and convert
+    /// the rest in 8-lane halves (`kernels::packed::F16Blocks::MixedHalves`).
+    /// Measured on Zen 4 only.
+    pub f16_halves: bool,
 }
 
 /// Feature flags read from CPUID and XCR0 (no std needed).
@@ -1390,6 +1487,7 @@ pub fn detect() -> Features {
             avx512_vnni: false,
             amx_int8: false,
             slow_f16c,
+            f16_halves: false,
         };
     }
     // SAFETY: OSXSAVE is set, so XGETBV is available.
@@ -1406,6 +1504,7 @@ pub fn detect() -> Features {
         avx512_vnni: has_avx512 && vnni,
         amx_int8: has_avx512 && vnni && os_amx && amx,
         slow_f16c,
+        f16_halves: amd && has_avx512,
     }
 }
 
