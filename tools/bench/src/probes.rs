@@ -158,18 +158,18 @@ pub fn f16_conversion() -> Option<(Probe, Probe)> {
         {
             let buf: Vec<u16> = (0..256u16).map(|i| 0x3C00 + i).collect();
             // SAFETY: avx512f, f16c and fma were detected above; `buf`
-            // holds the 192 values each round reads.
+            // holds the 128 values each round reads.
             let zmm = best(5, || unsafe { x86::cvt_fma_avx512(&buf, 400_000) });
             // SAFETY: as above.
             let ymm = best(5, || unsafe { x86::cvt_fma_avx2(&buf, 400_000) });
             return Some((
                 Probe {
                     rate: zmm,
-                    how: "vcvtph2ps zmm + vfmadd231ps zmm, 12 independent chains",
+                    how: "vcvtph2ps zmm + vfmadd231ps zmm, 8 independent chains",
                 },
                 Probe {
                     rate: ymm,
-                    how: "vcvtph2ps ymm + vfmadd231ps ymm, 12 independent chains",
+                    how: "vcvtph2ps ymm + vfmadd231ps ymm, 8 independent chains",
                 },
             ));
         }
@@ -336,18 +336,19 @@ mod x86 {
         (iters * 12 * 16) as f64
     }
 
-    /// `iters` rounds of 12 f16 vectors of 16 lanes (`buf[..192]`) each
+    /// `iters` rounds of 8 f16 vectors of 16 lanes (`buf[..128]`) each
     /// converted and multiplied into its own accumulator; returns the
-    /// values converted.
+    /// values converted. The pointer passes through `black_box` every
+    /// round, so the conversions cannot be hoisted out of the loop.
     #[target_feature(enable = "avx512f,f16c,fma")]
     pub unsafe fn cvt_fma_avx512(buf: &[u16], iters: usize) -> f64 {
-        assert!(buf.len() >= 192);
-        let mut acc = [_mm512_set1_ps(0.0); 12];
+        assert!(buf.len() >= 128);
+        let mut acc = [_mm512_set1_ps(0.0); 8];
         let x = _mm512_set1_ps(core::hint::black_box(1e-7));
-        let p = core::hint::black_box(buf.as_ptr());
         for _ in 0..iters {
+            let p = core::hint::black_box(buf.as_ptr());
             for (k, a) in acc.iter_mut().enumerate() {
-                // SAFETY: `buf` holds 192 values (asserted).
+                // SAFETY: `buf` holds 128 values (asserted).
                 let h = unsafe { _mm256_loadu_si256(p.add(k * 16).cast()) };
                 *a = _mm512_fmadd_ps(_mm512_cvtph_ps(h), x, *a);
             }
@@ -357,20 +358,20 @@ mod x86 {
             s = _mm512_add_ps(s, a);
         }
         core::hint::black_box(_mm512_reduce_add_ps(s));
-        (iters * 12 * 16) as f64
+        (iters * 8 * 16) as f64
     }
 
-    /// [`cvt_fma_avx512`] in 8 lanes: `iters` rounds of 12 f16 vectors of
-    /// 8 lanes (`buf[..96]`); returns the values converted.
+    /// [`cvt_fma_avx512`] in 8 lanes: `iters` rounds of 8 f16 vectors of
+    /// 8 lanes (`buf[..64]`); returns the values converted.
     #[target_feature(enable = "avx2,f16c,fma")]
     pub unsafe fn cvt_fma_avx2(buf: &[u16], iters: usize) -> f64 {
-        assert!(buf.len() >= 96);
-        let mut acc = [_mm256_set1_ps(0.0); 12];
+        assert!(buf.len() >= 64);
+        let mut acc = [_mm256_set1_ps(0.0); 8];
         let x = _mm256_set1_ps(core::hint::black_box(1e-7));
-        let p = core::hint::black_box(buf.as_ptr());
         for _ in 0..iters {
+            let p = core::hint::black_box(buf.as_ptr());
             for (k, a) in acc.iter_mut().enumerate() {
-                // SAFETY: `buf` holds 96 values (asserted).
+                // SAFETY: `buf` holds 64 values (asserted).
                 let h = unsafe { _mm_loadu_si128(p.add(k * 8).cast()) };
                 *a = _mm256_fmadd_ps(_mm256_cvtph_ps(h), x, *a);
             }
@@ -383,7 +384,7 @@ mod x86 {
             out += v.iter().sum::<f32>();
         }
         core::hint::black_box(out);
-        (iters * 12 * 8) as f64
+        (iters * 8 * 8) as f64
     }
 
     /// `iters` rounds of 12 independent ymm FMAs; returns the MACs done.
