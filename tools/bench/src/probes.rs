@@ -153,11 +153,12 @@ pub fn f16_conversion() -> Option<(Probe, Probe)> {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx2")
             && std::arch::is_x86_feature_detected!("f16c")
             && std::arch::is_x86_feature_detected!("fma")
         {
             let buf: Vec<u16> = (0..256u16).map(|i| 0x3C00 + i).collect();
-            // SAFETY: avx512f, f16c and fma were detected above; `buf`
+            // SAFETY: avx512f, avx2, f16c and fma were detected above; `buf`
             // holds the 128 values each round reads.
             let zmm = best(5, || unsafe { x86::cvt_fma_avx512(&buf, 400_000) });
             // SAFETY: as above.
@@ -452,7 +453,7 @@ mod x86 {
     }
 }
 
-/// All three probes, kept at their best over repeated measurements (a
+/// All the probes but the clock, kept at their best over repeated measurements (a
 /// shared machine's neighbours lower single measurements).
 #[derive(Clone, Debug)]
 pub struct Peaks {
@@ -460,7 +461,8 @@ pub struct Peaks {
     pub read: Probe,
     /// f32 FMA peak, MAC/s.
     pub fma: Option<Probe>,
-    /// int8 peak ([`vnni_peak`]: VNNI, else AVX2 `vpmaddwd`), MAC/s.
+    /// int8 peak ([`vnni_peak`]: VNNI, else AVX2 `vpmaddwd`), in
+    /// multiply-adds of an int8 weight by a 15-bit code a second.
     pub vnni: Option<Probe>,
     /// f16 conversion with an FMA, 16 and 8 lanes ([`f16_conversion`]),
     /// values/s.

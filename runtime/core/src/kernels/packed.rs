@@ -181,7 +181,7 @@ impl F16Blocks {
     }
 
     /// Whether f16 layers are partly widened ([`PackedData::F16Mixed`]).
-    pub fn is_mixed(self) -> bool {
+    pub const fn is_mixed(self) -> bool {
         matches!(self, Self::Mixed | Self::MixedHalves)
     }
 }
@@ -400,7 +400,7 @@ impl<'a> Packed<'a> {
                     wide,
                     narrow,
                     wide_blocks,
-                    halves: f16 == F16Blocks::MixedHalves,
+                    halves: lanes == 16 && f16 == F16Blocks::MixedHalves,
                 }
             }
             Weights::F16(m) => PackedData::F16(pack_float(m, lanes, blocks, arena).ok_or(needed)?),

@@ -638,6 +638,16 @@ fn f16_widening_follows_the_cpu() {
     assert!(!slow(true, 0x00A0_0F11), "EPYC 7003 (Zen 3, family 19h)");
     assert!(!slow(false, 0x0005_0654), "Xeon (Skylake-SP)");
     assert!(!slow(false, 0x0080_0F12), "family 17h, not AMD");
+    // The halves layout: AMD family 19h (Zen 4 with AVX-512; the caller
+    // also requires AVX-512, which Zen 3's family 19h lacks).
+    use x86::f16_halves_signature as halves;
+    assert!(
+        halves(true, 0x00A1_0F11),
+        "EPYC 9004 (Zen 4, family 19h model 11h)"
+    );
+    assert!(!halves(true, 0x00B0_0F00), "Zen 5 (family 1Ah)");
+    assert!(!halves(true, 0x0080_0F12), "EPYC 7001 (Zen, family 17h)");
+    assert!(!halves(false, 0x00A1_0F11), "family 19h, not AMD");
     let want = if x86::detect().slow_f16c {
         F16Blocks::Wide
     } else {
@@ -651,6 +661,7 @@ fn f16_widening_follows_the_cpu() {
     };
     assert_eq!(F16Blocks::of(KernelPath::Avx512), want);
     assert_eq!(F16Blocks::of(KernelPath::Avx512Vnni), want);
+    assert_eq!(F16Blocks::of(KernelPath::AmxInt8), want);
     assert_eq!(F16Blocks::of(KernelPath::Neon), F16Blocks::Narrow);
 }
 

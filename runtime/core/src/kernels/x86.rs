@@ -824,8 +824,8 @@ unsafe fn blocks_mixed_avx512(
 /// `W` widened (f32) and `N` f16 blocks of 16 rows in one pass over the
 /// columns, the f16 blocks converted and multiplied in 8-lane halves
 /// (`kernels::packed`, `F16Blocks::MixedHalves`): on Zen 4 `vcvtph2ps`
-/// converts 1.15 times the values a cycle on ymm that it does on zmm
-/// (docs/inference-core.md). Each lane's sum is the sequence
+/// converts more values a cycle on ymm than on zmm (1.14 to 1.6 times in
+/// the probes of docs/inference-core.md). Each lane's sum is the sequence
 /// `blocks_f16_avx512` forms (even and odd columns, then their sum), so
 /// results are bit-identical to the f16 layout.
 #[inline]
@@ -891,7 +891,8 @@ unsafe fn blocks_halves_avx512<const W: usize, const N: usize>(
 /// `F16Mixed`): two wide and two f16 blocks at a time, or with `halves`
 /// one wide and three f16 blocks converted in 8-lane halves
 /// ([`blocks_halves_avx512`]); then the blocks left one at a time with
-/// the f32 and f16 block loops; each block finished like the other float
+/// the f32 block loop and the f16 one (with `halves`,
+/// `blocks_halves_avx512` on one f16 block); each block finished like the other float
 /// kernels (bias, non-finite count, `act` in registers:
 /// [`finish_rows_ps512`]). Returns the count. Results do not depend on
 /// `halves` (every row's sum is the same FMAs).
@@ -1448,12 +1449,13 @@ pub struct Features {
     /// (`kernels::packed::F16Blocks`). Models 30h and up (Zen 2) are not
     /// included: not measured.
     pub slow_f16c: bool,
-    /// An AMD CPU with AVX-512 (`avx512` above: Zen 4 and later), where
-    /// `vcvtph2ps` converts more f16 values a cycle on ymm than on zmm
-    /// (Zen 4 splits 512-bit operations in two): the AVX-512 paths then
-    /// pack f16 layers with a quarter of their blocks widened and convert
-    /// the rest in 8-lane halves (`kernels::packed::F16Blocks::MixedHalves`).
-    /// Measured on Zen 4 only.
+    /// An AMD CPU of family 19h with AVX-512 (`avx512` above: Zen 4),
+    /// where `vcvtph2ps` converts more f16 values a cycle on ymm than on
+    /// zmm (Zen 4 splits 512-bit operations in two): the AVX-512 paths
+    /// then pack f16 layers with a quarter of their blocks widened and
+    /// convert the rest in 8-lane halves
+    /// (`kernels::packed::F16Blocks::MixedHalves`). Zen 5 (family 1Ah, a
+    /// 512-bit datapath) is not included: not measured.
     pub f16_halves: bool,
 }
 
@@ -1504,8 +1506,15 @@ pub fn detect() -> Features {
         avx512_vnni: has_avx512 && vnni,
         amx_int8: has_avx512 && vnni && os_amx && amx,
         slow_f16c,
-        f16_halves: amd && has_avx512,
+        f16_halves: has_avx512 && f16_halves_signature(amd, l1.eax),
     }
+}
+
+/// [`Features::f16_halves`] from the vendor and CPUID leaf 1's EAX, on a
+/// CPU with AVX-512: AMD, family 19h.
+pub fn f16_halves_signature(amd: bool, eax: u32) -> bool {
+    let family = ((eax >> 8) & 0xF) + ((eax >> 20) & 0xFF);
+    amd && family == 0x19
 }
 
 /// [`Features::slow_f16c`] from the vendor and CPUID leaf 1's EAX (the
