@@ -318,6 +318,28 @@ mod x86 {
         out.iter().sum()
     }
 
+    /// Sums the accumulators into `black_box`, so the probe loops that
+    /// fill them are not optimized away.
+    #[target_feature(enable = "avx512f")]
+    fn keep_ps512(acc: &[__m512]) {
+        let s = acc
+            .iter()
+            .fold(_mm512_setzero_ps(), |s, &x| _mm512_add_ps(s, x));
+        core::hint::black_box(_mm512_reduce_add_ps(s));
+    }
+
+    /// [`keep_ps512`] for ymm accumulators.
+    #[target_feature(enable = "avx")]
+    fn keep_ps256(acc: &[__m256]) {
+        let s = acc
+            .iter()
+            .fold(_mm256_setzero_ps(), |s, &x| _mm256_add_ps(s, x));
+        let mut v = [0f32; 8];
+        // SAFETY: `v` holds 8 floats.
+        unsafe { _mm256_storeu_ps(v.as_mut_ptr(), s) };
+        core::hint::black_box(v.iter().sum::<f32>());
+    }
+
     /// `iters` rounds of 12 independent zmm FMAs; returns the MACs done.
     #[target_feature(enable = "avx512f")]
     pub unsafe fn fma_avx512(iters: usize) -> f64 {
@@ -329,11 +351,7 @@ mod x86 {
                 *x = _mm512_fmadd_ps(*x, a, b);
             }
         }
-        let mut s = _mm512_setzero_ps();
-        for x in acc {
-            s = _mm512_add_ps(s, x);
-        }
-        core::hint::black_box(_mm512_reduce_add_ps(s));
+        keep_ps512(&acc);
         (iters * 12 * 16) as f64
     }
 
@@ -354,11 +372,7 @@ mod x86 {
                 *a = _mm512_fmadd_ps(_mm512_cvtph_ps(h), x, *a);
             }
         }
-        let mut s = _mm512_setzero_ps();
-        for a in acc {
-            s = _mm512_add_ps(s, a);
-        }
-        core::hint::black_box(_mm512_reduce_add_ps(s));
+        keep_ps512(&acc);
         (iters * 8 * 16) as f64
     }
 
@@ -377,14 +391,7 @@ mod x86 {
                 *a = _mm256_fmadd_ps(_mm256_cvtph_ps(h), x, *a);
             }
         }
-        let mut out = 0f32;
-        for a in acc {
-            let mut v = [0f32; 8];
-            // SAFETY: `v` holds 8 floats.
-            unsafe { _mm256_storeu_ps(v.as_mut_ptr(), a) };
-            out += v.iter().sum::<f32>();
-        }
-        core::hint::black_box(out);
+        keep_ps256(&acc);
         (iters * 8 * 8) as f64
     }
 
@@ -399,14 +406,7 @@ mod x86 {
                 *x = _mm256_fmadd_ps(*x, a, b);
             }
         }
-        let mut out = 0f32;
-        for x in acc {
-            let mut v = [0f32; 8];
-            // SAFETY: `v` holds 8 floats.
-            unsafe { _mm256_storeu_ps(v.as_mut_ptr(), x) };
-            out += v.iter().sum::<f32>();
-        }
-        core::hint::black_box(out);
+        keep_ps256(&acc);
         (iters * 12 * 8) as f64
     }
 

@@ -941,19 +941,20 @@ pub unsafe fn dense_f16_mixed_avx512(
             w += W;
             n += N;
         }
-    }
-    while w + 2 <= wide_blocks && n + 2 <= narrow_blocks {
-        let acc = blocks_mixed_avx512(wp.add(w * bs), np.add(n * bs), bs, cols, xp);
-        for (k, v) in acc.into_iter().enumerate() {
-            let block = if k < 2 {
-                w + k
-            } else {
-                wide_blocks + n + k - 2
-            };
-            nonfinite += finish_rows_ps512(v, bp, yp, block * 16, rows, act);
+    } else {
+        while w + 2 <= wide_blocks && n + 2 <= narrow_blocks {
+            let acc = blocks_mixed_avx512(wp.add(w * bs), np.add(n * bs), bs, cols, xp);
+            for (k, v) in acc.into_iter().enumerate() {
+                let block = if k < 2 {
+                    w + k
+                } else {
+                    wide_blocks + n + k - 2
+                };
+                nonfinite += finish_rows_ps512(v, bp, yp, block * 16, rows, act);
+            }
+            w += 2;
+            n += 2;
         }
-        w += 2;
-        n += 2;
     }
     while w < wide_blocks {
         let [v] = blocks_f32_avx512::<1>(wp.add(w * bs), bs, cols, xp);
