@@ -13,7 +13,10 @@
 //! the loop to Active too.
 //!
 //! Timing-independent: every wait is bounded by a generous timeout and the
-//! assertions are on behaviour (modes, zero commands, counters).
+//! assertions are on behaviour (modes, zero commands, counters). The one
+//! exception is the trained policy's drive to the goal, whose path depends
+//! on the timing of three processes; it takes one success in up to
+//! `DRIVE_ATTEMPTS` drives (see the test).
 
 use dreamflow_firmware_tests::pty::{pty, read_fd, write_fd, Pty};
 use dreamflow_link::can::Direction;
@@ -788,6 +791,9 @@ fn shipped_policy() -> (PathBuf, u32) {
     (dir.join("dreamflow-go2-v1-int8.dfw"), every)
 }
 
+/// Attempts of the trained-policy drive before it fails (see below).
+const DRIVE_ATTEMPTS: usize = 3;
+
 #[test]
 fn the_trained_policy_drives_the_stub_robot_to_its_goal_over_the_link() {
     // The shipped, trained int8 policy (weights/dreamflow-go2-v1) at its
@@ -795,38 +801,60 @@ fn the_trained_policy_drives_the_stub_robot_to_its_goal_over_the_link() {
     // on a pseudo-terminal and the stub map feed over UDP (no fault
     // injected): the stub robot's episode must end in success at the
     // scenario's goal.
+    //
+    // Three processes run this closed loop in wall-clock time, so the
+    // drive is not reproducible: the timing noise of a busy machine moves
+    // when each command and map arrives, and the policy's path diverges
+    // from run to run (passing drives of 4.7 to 9.8 s along 4.3 to 8.1 m
+    // with the same weights and code). The policy succeeds in 98% of the
+    // simulator's maze-easy episodes (docs/results.md), so one drive can
+    // end against a wall. The test therefore gives the drive up to
+    // DRIVE_ATTEMPTS fresh rigs and requires one success, printing every
+    // failed attempt in full; the link checks below are on the successful
+    // drive.
     let (weights, every) = shipped_policy();
-    let rig = Rig::start_with("trained", false, Some((weights, every)));
-    let robot = rig.robot.as_ref().unwrap();
-    let end = robot.wait_line("the episode's end", |l| l.contains("episode ended"), 180);
-    println!("{end}");
-    let runtime = rig.runtime();
-    if let Some(l) = runtime.last(|l| l.starts_with("status")) {
-        println!("{l}");
+    let mut failures = Vec::new();
+    for attempt in 1..=DRIVE_ATTEMPTS {
+        let rig = Rig::start_with(
+            &format!("trained-{attempt}"),
+            false,
+            Some((weights.clone(), every)),
+        );
+        let robot = rig.robot.as_ref().unwrap();
+        let end = robot.wait_line("the episode's end", |l| l.contains("episode ended"), 180);
+        println!("attempt {attempt}: {end}");
+        let runtime = rig.runtime();
+        if let Some(l) = runtime.last(|l| l.starts_with("status")) {
+            println!("{l}");
+        }
+        if !end.contains("episode ended: success") {
+            let context = format!(
+                "attempt {attempt}: {end}\nrobot:\n{}\nruntime:\n{}",
+                robot.lines.lock().unwrap().join("\n"),
+                runtime.lines.lock().unwrap().join("\n")
+            );
+            println!("{context}");
+            failures.push(context);
+            continue;
+        }
+        // It was the policy that drove: the runtime was Active with
+        // non-zero commands on the wire, and no frame was lost or damaged
+        // on the way.
+        assert!(rig
+            .seen()
+            .lock()
+            .unwrap()
+            .commands
+            .iter()
+            .any(|(_, v, m)| active(v, *m)));
+        let status = runtime.last(|l| l.starts_with("status")).unwrap();
+        assert_eq!(counter(&status, "serial", "crc"), 0, "{status}");
+        return;
     }
-    let context = || {
-        format!(
-            "robot:\n{}\nruntime:\n{}",
-            robot.lines.lock().unwrap().join("\n"),
-            runtime.lines.lock().unwrap().join("\n")
-        )
-    };
-    assert!(
-        end.contains("episode ended: success"),
-        "{end}\n{}",
-        context()
+    panic!(
+        "no success in {DRIVE_ATTEMPTS} drives:\n{}",
+        failures.join("\n\n")
     );
-    // It was the policy that drove: the runtime was Active with non-zero
-    // commands on the wire, and no frame was lost or damaged on the way.
-    assert!(rig
-        .seen()
-        .lock()
-        .unwrap()
-        .commands
-        .iter()
-        .any(|(_, v, m)| active(v, *m)));
-    let status = runtime.last(|l| l.starts_with("status")).unwrap();
-    assert_eq!(counter(&status, "serial", "crc"), 0, "{status}");
 }
 
 #[test]
