@@ -37,7 +37,7 @@ VENV="${DREAMFLOW_VENV:-$HOME/.cache/dreamflow/venv}"
 if [ ! -x "$VENV/bin/python" ]; then
   echo "setup: creating Python virtual environment $VENV"
   python3 -m venv "$VENV"
-  "$VENV/bin/pip" install -q --upgrade pip
+  "$VENV/bin/pip" install -q -c tools/ci/python-constraints.txt --upgrade pip
 fi
 # Versions pinned by tools/ci/python-constraints.txt (the set that last
 # passed CI), ranges by model_export/pyproject.toml.
