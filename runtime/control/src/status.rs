@@ -329,7 +329,13 @@ mod tests {
             || Closed,
         );
         for k in 0..3 {
-            h.publish(snap(k));
+            // The printer polls the slot every millisecond, and a publish
+            // that finds it taking the slot is skipped (never waits): as
+            // the loop's next tick would, publish again until one lands.
+            let t0 = std::time::Instant::now();
+            while !h.publish(snap(k)) && t0.elapsed() < Duration::from_secs(30) {
+                std::thread::sleep(Duration::from_millis(1));
+            }
             let t0 = std::time::Instant::now();
             while p.counters.write_errors.load(Ordering::Relaxed) <= k
                 && t0.elapsed() < Duration::from_secs(30)
