@@ -257,10 +257,31 @@ impl Proc {
     }
 
     fn wait_line(&self, what: &str, pred: impl Fn(&str) -> bool, timeout_s: u64) -> String {
+        self.wait_line_after(0, what, pred, timeout_s)
+    }
+
+    /// Lines so far (for [`Self::wait_line_after`]).
+    fn line_count(&self) -> usize {
+        self.lines.lock().unwrap().len()
+    }
+
+    /// [`Self::wait_line`] among the lines after the first `skip`.
+    fn wait_line_after(
+        &self,
+        skip: usize,
+        what: &str,
+        pred: impl Fn(&str) -> bool,
+        timeout_s: u64,
+    ) -> String {
         let t0 = Instant::now();
         loop {
-            if let Some(l) = self.lines.lock().unwrap().iter().rev().find(|l| pred(l)) {
-                return l.clone();
+            let found = self.lines.lock().unwrap()[skip..]
+                .iter()
+                .rev()
+                .find(|l| pred(l))
+                .cloned();
+            if let Some(l) = found {
+                return l;
             }
             assert!(
                 t0.elapsed() < Duration::from_secs(timeout_s),
@@ -511,9 +532,22 @@ impl Rig {
         &self.relay.seen
     }
 
-    /// Injects `fault` until a zero command came, then clears it and waits
-    /// for Active again; returns the status line at the stop.
-    fn stop_and_recover(&self, what: &str, set: impl Fn(bool)) -> String {
+    /// Injects `fault` until a zero command came and, where `count` reads
+    /// the fault's counter from a status line, until a status line after
+    /// the injection shows it above its value before (a line comes about
+    /// once a second, so it is polled while the fault is still on); then
+    /// clears it and waits for Active again. Returns that status line (or
+    /// the newest one, without `count`).
+    fn stop_and_recover(
+        &self,
+        what: &str,
+        set: impl Fn(bool),
+        count: Option<&dyn Fn(&str) -> u64>,
+    ) -> String {
+        let runtime = self.runtime();
+        let is_status = |l: &str| l.starts_with("status");
+        let before = runtime.last(is_status);
+        let skip = runtime.line_count();
         let t0 = Instant::now();
         set(true);
         wait_command(
@@ -523,8 +557,18 @@ impl Rig {
             60,
             zero,
         );
-        thread::sleep(Duration::from_millis(1500));
-        let line = self.runtime().last(|l| l.starts_with("status")).unwrap();
+        let line = match count {
+            Some(count) => {
+                let was = before.as_deref().map_or(0, count);
+                runtime.wait_line_after(
+                    skip,
+                    &format!("a status line counting {what} (above {was})"),
+                    |l| is_status(l) && count(l) > was,
+                    60,
+                )
+            }
+            None => runtime.wait_line("a status line", is_status, 60),
+        };
         set(false);
         let t1 = Instant::now();
         wait_command(
@@ -574,14 +618,11 @@ fn the_runtime_drives_the_stubs_over_a_pty_and_udp_and_every_fault_stops_it() {
         let fault = fault.clone();
         move |on: bool| *fault.lock().unwrap() = if on { f } else { Fault::None }
     };
-    let line = rig.stop_and_recover("corrupted frames", set(Fault::Corrupt));
-    assert!(
-        counter(&line, "serial", "crc") + counter(&line, "serial", "framing") > 0,
-        "{line}"
-    );
+    let damaged = |l: &str| counter(l, "serial", "crc") + counter(l, "serial", "framing");
+    let line = rig.stop_and_recover("corrupted frames", set(Fault::Corrupt), Some(&damaged));
     println!("corrupted: {line}");
-    let line = rig.stop_and_recover("delayed frames", set(Fault::Delay(400)));
-    assert!(counter(&line, "serial", "late") > 0, "{line}");
+    let late = |l: &str| counter(l, "serial", "late");
+    let line = rig.stop_and_recover("delayed frames", set(Fault::Delay(400)), Some(&late));
     println!("delayed: {line}");
     // Duplicates and reordering are rejected and counted; the stream goes
     // on (every frame still arrives once, in time).
@@ -608,12 +649,20 @@ fn the_runtime_drives_the_stubs_over_a_pty_and_udp_and_every_fault_stops_it() {
         let mf = mf.clone();
         move |on: bool| *mf.lock().unwrap() = if on { f } else { MapFault::None }
     };
-    let line = rig.stop_and_recover("a frozen map stream", set_map(MapFault::Freeze));
+    let line = rig.stop_and_recover("a frozen map stream", set_map(MapFault::Freeze), None);
     println!("frozen maps: {line}");
-    let line = rig.stop_and_recover("an all-unknown map", set_map(MapFault::Unknown));
-    assert!(counter(&line, "maps", "withheld") > 0, "{line}");
-    let line = rig.stop_and_recover("a map from a far pose", set_map(MapFault::Far));
-    assert!(counter(&line, "maps", "withheld") > 0, "{line}");
+    let withheld = |l: &str| counter(l, "maps", "withheld");
+    let line = rig.stop_and_recover(
+        "an all-unknown map",
+        set_map(MapFault::Unknown),
+        Some(&withheld),
+    );
+    println!("unknown map: {line}");
+    let line = rig.stop_and_recover(
+        "a map from a far pose",
+        set_map(MapFault::Far),
+        Some(&withheld),
+    );
     println!("far map: {line}");
 
     // The robot stub killed and restarted.
@@ -688,12 +737,19 @@ fn e_stop_over_the_link_end_to_end() {
     let robot = rig.robot.as_ref().unwrap();
     let l = robot.wait_line("the robot in EStop", |l| l.contains("-> EStop"), 30);
     println!("operator e-stop: {l}");
+    // Fault ramps the command down at the acceleration limits, and a
+    // status line comes about once a second: the newest Fault line may
+    // have been taken mid-ramp, so wait for one that shows the zero held.
     let status = rig.runtime().wait_line(
-        "a status line in Fault",
-        |l| l.starts_with("status") && l.contains("mode Fault"),
+        "a status line in Fault with the zero command",
+        |l| {
+            l.starts_with("status")
+                && l.contains("mode Fault")
+                && l.contains("cmd (+0.000, +0.000, +0.000)")
+        },
         30,
     );
-    assert!(status.contains("cmd (+0.000, +0.000, +0.000)"), "{status}");
+    println!("{status}");
 
     // Released and reset (SIGUSR2): the robot stands on the runtime's
     // Stand request, and the loop goes Active again.

@@ -254,7 +254,8 @@ mod tests {
         // Reported while running.
         let mut h = rec.health();
         for _ in 0..1000 {
-            if h.write_errors > 0 {
+            // The writer counts the error before it stores its text.
+            if h.write_errors > 0 && h.error.is_some() {
                 break;
             }
             std::thread::sleep(Duration::from_millis(2));
