@@ -861,13 +861,13 @@ fn the_trained_policy_drives_the_stub_robot_to_its_goal_over_the_link() {
     // Three processes run this closed loop in wall-clock time, so the
     // drive is not reproducible: the timing noise of a busy machine moves
     // when each command and map arrives, and the policy's path diverges
-    // from run to run (passing drives of 4.7 to 9.8 s along 4.3 to 8.1 m
+    // from run to run (passing drives of 4.7 to 10.5 s along 4.3 to 8.7 m
     // with the same weights and code). The policy succeeds in 98% of the
     // simulator's maze-easy episodes (docs/results.md), so one drive can
     // end against a wall. The test therefore gives the drive up to
-    // DRIVE_ATTEMPTS fresh rigs and requires one success, printing every
-    // failed attempt in full; the link checks below are on the successful
-    // drive.
+    // DRIVE_ATTEMPTS fresh rigs and requires one success; with none, it
+    // fails with every attempt's logs in full. The link checks below are
+    // on the successful drive.
     let (weights, every) = shipped_policy();
     let mut failures = Vec::new();
     for attempt in 1..=DRIVE_ATTEMPTS {
@@ -889,7 +889,6 @@ fn the_trained_policy_drives_the_stub_robot_to_its_goal_over_the_link() {
                 robot.lines.lock().unwrap().join("\n"),
                 runtime.lines.lock().unwrap().join("\n")
             );
-            println!("{context}");
             failures.push(context);
             continue;
         }

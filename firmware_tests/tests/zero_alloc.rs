@@ -248,11 +248,11 @@ fn drive_iterations_with_the_can_link_and_the_status_handoff_allocate_nothing() 
     let file = WeightFile::parse(buf.bytes()).unwrap();
     let cells = 600;
     let mut cfg = Config::default();
-    cfg.rates.loop_hz = 400.0; // the test's duration only
-                               // Wall-clock deadlines: a stall of the test thread on a busy machine
-                               // must not make the state stale (and the loop leave Active) or trip
-                               // the robot side's link timeout; this test counts allocations.
+    // Wall-clock deadlines: a stall of the test thread on a busy machine
+    // must not make the state stale (and the loop leave Active) or trip
+    // the robot side's link timeout; this test counts allocations.
     cfg.timeouts.state_s = 1.0;
+    cfg.rates.loop_hz = 400.0; // the test's duration only
     let mut ctl = Box::new(Controller::new(cfg, Policy::new(&file).unwrap()));
     let header = LogHeader {
         map_cells: cells as u32,

@@ -34,14 +34,14 @@ fi
 # Python: a virtual environment outside the clone (reused across runs; torch
 # from PyPI is large), with model_export installed in editable mode.
 VENV="${DREAMFLOW_VENV:-$HOME/.cache/dreamflow/venv}"
+# Versions pinned by tools/ci/python-constraints.txt (the set that last
+# passed CI, pip's own included), ranges by model_export/pyproject.toml.
+CONSTRAINTS="tools/ci/python-constraints.txt"
 if [ ! -x "$VENV/bin/python" ]; then
   echo "setup: creating Python virtual environment $VENV"
   python3 -m venv "$VENV"
-  "$VENV/bin/pip" install -q -c tools/ci/python-constraints.txt --upgrade pip
+  "$VENV/bin/pip" install -q -c "$CONSTRAINTS" --upgrade pip
 fi
-# Versions pinned by tools/ci/python-constraints.txt (the set that last
-# passed CI), ranges by model_export/pyproject.toml.
-CONSTRAINTS="tools/ci/python-constraints.txt"
 echo "setup: pip install -e model_export[torch,onnx,dev,train] into $VENV (constraints: $CONSTRAINTS)"
 "$VENV/bin/pip" install -q -c "$CONSTRAINTS" -e "model_export[torch,onnx,dev,train]"
 # maturin builds the simulator's Python bindings (tools/sim/python).
