@@ -1,11 +1,12 @@
 //! SiLU and ELU on a layer's outputs, side by side: the plain twin
-//! (`activation::apply`, as the compiler vectorizes it for AVX2) against
-//! the AVX2 path's interleaved kernel (`kernels::activate`, which runs
-//! `kernels/activation_avx2.rs`), in alternating rounds in one process,
-//! pinned to CPU 1. Prints the median ns per call and per 8-lane vector of
-//! each and their ratio, after checking that both give the same bits. A
-//! call's time includes refilling the 256 inputs (a 1 KiB copy, the same
-//! for both).
+//! (`activation::apply`, as the compiler vectorizes it for the path's
+//! instruction set) against the path's own kernel (`kernels::activate`:
+//! on AVX2 the interleaved `kernels/activation_avx2.rs`, on AVX-512 the
+//! shorter sequences of `kernels/activation_avx512.rs`), in alternating
+//! rounds in one process, pinned to CPU 1. For each path this CPU has,
+//! prints the median ns per call and per vector of each and their ratio,
+//! after checking that both give the same bits. A call's time includes
+//! refilling the 256 inputs (a 1 KiB copy, the same for both).
 //!
 //! `cargo run --release -p dreamflow-bench --example activation_loop [-- rounds]`
 
@@ -17,15 +18,18 @@ fn main() {
     use std::hint::black_box;
     use std::time::Instant;
 
-    /// The plain twin compiled for the same instruction set.
+    /// The plain twin compiled for AVX2.
     #[target_feature(enable = "avx2,fma,f16c")]
     unsafe fn plain_avx2(act: Activation, v: &mut [f32]) {
         activation::apply(act, v)
     }
 
-    let Some(k) = Kernels::new(KernelPath::Avx2) else {
-        return eprintln!("SKIP activation_loop: this CPU has no AVX2 + FMA + F16C");
-    };
+    /// The plain twin compiled for AVX-512.
+    #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+    unsafe fn plain_avx512(act: Activation, v: &mut [f32]) {
+        activation::apply(act, v)
+    }
+
     let rounds: usize = std::env::args()
         .nth(1)
         .and_then(|s| s.parse().ok())
@@ -37,49 +41,60 @@ fn main() {
         .map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.13)
         .collect();
     let calls = 20_000;
-    for act in [Activation::Silu, Activation::Elu] {
-        let (mut a, mut b) = (base.clone(), base.clone());
-        // SAFETY: `Kernels::new` checked the CPU's AVX2, FMA and F16C.
-        unsafe { plain_avx2(act, &mut a) };
-        activate(k, act, &mut b);
-        assert!(
-            a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
-            "{act:?}: the kernels differ"
-        );
-        let mut times = [Vec::new(), Vec::new()];
-        let mut v = base.clone();
-        for _ in 0..rounds {
-            for (which, t) in times.iter_mut().enumerate() {
-                let start = Instant::now();
-                for _ in 0..calls {
-                    v.copy_from_slice(&base);
-                    if which == 0 {
-                        // SAFETY: as above.
-                        unsafe { plain_avx2(act, black_box(&mut v)) };
-                    } else {
-                        activate(k, act, black_box(&mut v));
-                    }
-                }
-                t.push(start.elapsed().as_secs_f64() * 1e9 / calls as f64);
-            }
-        }
-        let median = |t: &mut Vec<f64>| {
-            t.sort_by(f64::total_cmp);
-            t[t.len() / 2]
+    type Plain = unsafe fn(Activation, &mut [f32]);
+    let paths: [(KernelPath, Plain, usize, &str); 2] = [
+        (KernelPath::Avx2, plain_avx2, 8, "interleaved"),
+        (KernelPath::Avx512, plain_avx512, 16, "shorter"),
+    ];
+    for (path, plain, lanes, name) in paths {
+        let Some(k) = Kernels::new(path) else {
+            eprintln!("SKIP {path:?}: this CPU does not run it");
+            continue;
         };
-        let (p, i) = (median(&mut times[0]), median(&mut times[1]));
-        let vectors = base.len() as f64 / 8.0;
-        println!(
-            "{act:?}, {} lanes: plain {p:.1} ns ({:.2} ns a vector), interleaved {i:.1} ns ({:.2} ns a vector): {:.2}x",
-            base.len(),
-            p / vectors,
-            i / vectors,
-            p / i
-        );
+        for act in [Activation::Silu, Activation::Elu] {
+            let (mut a, mut b) = (base.clone(), base.clone());
+            // SAFETY: `Kernels::new` checked the path's instruction set.
+            unsafe { plain(act, &mut a) };
+            activate(k, act, &mut b);
+            assert!(
+                a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
+                "{path:?} {act:?}: the kernels differ"
+            );
+            let mut times = [Vec::new(), Vec::new()];
+            let mut v = base.clone();
+            for _ in 0..rounds {
+                for (which, t) in times.iter_mut().enumerate() {
+                    let start = Instant::now();
+                    for _ in 0..calls {
+                        v.copy_from_slice(&base);
+                        if which == 0 {
+                            // SAFETY: as above.
+                            unsafe { plain(act, black_box(&mut v)) };
+                        } else {
+                            activate(k, act, black_box(&mut v));
+                        }
+                    }
+                    t.push(start.elapsed().as_secs_f64() * 1e9 / calls as f64);
+                }
+            }
+            let median = |t: &mut Vec<f64>| {
+                t.sort_by(f64::total_cmp);
+                t[t.len() / 2]
+            };
+            let (p, i) = (median(&mut times[0]), median(&mut times[1]));
+            let vectors = base.len() as f64 / lanes as f64;
+            println!(
+                "{path:?} {act:?}, {} lanes: plain {p:.1} ns ({:.2} ns a vector), {name} {i:.1} ns ({:.2} ns a vector): {:.2}x",
+                base.len(),
+                p / vectors,
+                i / vectors,
+                p / i
+            );
+        }
     }
 }
 
 #[cfg(not(target_arch = "x86_64"))]
 fn main() {
-    eprintln!("SKIP activation_loop: the interleaved kernel is x86-64 only");
+    eprintln!("SKIP activation_loop: the path kernels compared here are x86-64 only");
 }

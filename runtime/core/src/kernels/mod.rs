@@ -12,6 +12,8 @@
 pub mod activation;
 #[cfg(target_arch = "x86_64")]
 mod activation_avx2;
+#[cfg(target_arch = "x86_64")]
+mod activation_avx512;
 pub mod fpmode;
 pub mod matrix;
 pub mod numeric;

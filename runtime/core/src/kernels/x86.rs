@@ -19,7 +19,7 @@
 
 use super::matrix::MatRef;
 use super::numeric::{requantize, widen_f16, widen_f32};
-use super::{activation, activation_avx2, packed, quantize};
+use super::{activation, activation_avx2, activation_avx512, packed, quantize};
 use crate::weight_file::layout::Activation;
 use core::arch::x86_64::*;
 use half::f16;
@@ -688,9 +688,7 @@ unsafe fn finish_rows_ps512(
     let v = _mm512_add_ps(acc, _mm512_maskz_loadu_ps(m, b.add(j0)));
     let magnitude = _mm512_and_si512(_mm512_castps_si512(v), _mm512_set1_epi32(0x7FFF_FFFF));
     let bad = _mm512_mask_cmpge_epu32_mask(m, magnitude, _mm512_set1_epi32(0x7F80_0000));
-    let mut lanes: [f32; 16] = core::mem::transmute(v);
-    activation::apply(act, &mut lanes);
-    _mm512_mask_storeu_ps(y.add(j0), m, _mm512_loadu_ps(lanes.as_ptr()));
+    _mm512_mask_storeu_ps(y.add(j0), m, activation_avx512::apply_lanes(act, v));
     bad.count_ones()
 }
 
@@ -1111,8 +1109,9 @@ unsafe fn blocks_i8_vnni<const NB: usize>(
 /// `kernels::packed::split_codes`), requantized like [`requantize`] lane
 /// by lane (same operations, same order); the valid rows' non-finite
 /// values counted (the test of `preprocess::finite_bits`), then `act`
-/// applied with [`activation::apply`] itself on the 16 lanes, and the
-/// valid rows stored. Results and count are those of storing, then
+/// applied to the 16 lanes in registers
+/// ([`activation_avx512::apply_lanes`], bit-identical to
+/// [`activation::apply`]), and the valid rows stored. Results and count are those of storing, then
 /// [`super::count_nonfinite`], then [`super::activate`], bit for bit
 /// (tested); `y` is written once.
 #[inline]
@@ -1143,9 +1142,7 @@ pub(super) unsafe fn finish_block_i8_512(
     );
     let magnitude = _mm512_and_si512(_mm512_castps_si512(v), _mm512_set1_epi32(0x7FFF_FFFF));
     let bad = _mm512_mask_cmpge_epu32_mask(m, magnitude, _mm512_set1_epi32(0x7F80_0000));
-    let mut lanes: [f32; 16] = core::mem::transmute(v);
-    activation::apply(act, &mut lanes);
-    _mm512_mask_storeu_ps(y.add(j0), m, _mm512_loadu_ps(lanes.as_ptr()));
+    _mm512_mask_storeu_ps(y.add(j0), m, activation_avx512::apply_lanes(act, v));
     bad.count_ones()
 }
 
@@ -1394,13 +1391,14 @@ pub unsafe fn activate_avx2(act: Activation, v: &mut [f32]) {
     activation_avx2::apply(act, v)
 }
 
-/// [`activation::apply`] compiled for AVX-512 (bit-identical results).
+/// [`activation::apply`] on AVX-512, SiLU and ELU in the shorter
+/// sequences of [`activation_avx512`] (bit-identical results).
 ///
 /// # Safety
 /// The CPU supports AVX-512 F and BW.
 #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 pub unsafe fn activate_avx512(act: Activation, v: &mut [f32]) {
-    activation::apply(act, v)
+    activation_avx512::apply(act, v)
 }
 
 /// MXCSR bits of the subnormal modes: FTZ (flush results to zero, bit 15)

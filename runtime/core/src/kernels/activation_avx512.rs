@@ -1,0 +1,314 @@
+//! SiLU and ELU on one 16-lane AVX-512 vector in registers, in fewer
+//! operations than [`activation::apply`] compiles to and bit-identical to
+//! it for every input (all 2^32 bit patterns are checked in `tests`).
+//!
+//! Why: the 16-lane kernels apply the activation in each block's epilogue,
+//! and on the AMD EPYC (Zen 4) the activations cost 3 to 4 us of a tick
+//! (`docs/inference-core.md`). [`activation::silu_fast`] compiles to 29
+//! vector operations, [`activation::elu_fast`] to 29; here they take 22
+//! and 22, with the same IEEE results:
+//! - the rounding of `x log2(e)` to an integer `n` is one `vrndscaleps`
+//!   (round to nearest even) instead of adding and subtracting
+//!   [`activation::ROUND_MAGIC`]: the same integer (its zero may carry the
+//!   other sign, which changes no later value);
+//! - `x - n ln2_hi` is one fused multiply-add: `n ln2_hi` is exact in f32
+//!   for every `|n| <= 127` (`ln2_hi` has 15 significant bits), so the
+//!   fused and the separate operations round the same sum;
+//! - `p 2^n` is one `vscalefps` instead of building `2^n` from the integer
+//!   bits (subtract, add, shift) and multiplying: the same exact product,
+//!   since every result here is a normal number (`exp(-87)` is);
+//! - SiLU's negation of `x` is folded into the signs: with `t = -x`,
+//!   `round(t log2(e)) = -round(x log2(e))` and the reduced argument and
+//!   every Horner step change sign exactly, so `c + r p` is computed as
+//!   `c - s p` with `s = -r`;
+//! - clamps the earlier clamp already implies are dropped (SiLU's `x >=
+//!   -88` gives `-x <= 88`, ELU's `min(x, 0)` gives `<= 0 <= 88`), and
+//!   ELU's select is a masked subtraction.
+//!
+//! The polynomial keeps its separate multiplies and adds: fusing them
+//! would change the rounding, hence every result and the bit-exact replay
+//! of recorded flights. Tanh (the actor's last outputs), ReLU and the
+//! identity keep [`activation::apply`].
+
+#![allow(unsafe_op_in_unsafe_fn)]
+
+use super::activation::{self, LN2_HI, LN2_LO, LOG2E};
+use crate::weight_file::layout::Activation;
+use core::arch::x86_64::*;
+
+/// `vrndscaleps` immediate: round to the nearest integer, ties to even,
+/// no precision exception.
+const ROUND_NEAREST: i32 = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+
+/// `act` applied to the 16 lanes of `v`; bit-identical to
+/// [`activation::apply`] on them.
+///
+/// Inlined into its callers (which enable AVX-512 F): a call would pass
+/// the vector through memory.
+///
+/// # Safety
+/// The CPU supports AVX-512 F, and the caller enables it.
+#[inline(always)]
+pub unsafe fn apply_lanes(act: Activation, v: __m512) -> __m512 {
+    match act {
+        Activation::Identity => v,
+        Activation::Silu => silu(v),
+        Activation::Elu => elu(v),
+        _ => {
+            let mut lanes: [f32; 16] = core::mem::transmute(v);
+            activation::apply(act, &mut lanes);
+            core::mem::transmute::<[f32; 16], __m512>(lanes)
+        }
+    }
+}
+
+/// `act` applied to `v` in place, 16 lanes at a time with
+/// [`apply_lanes`] and the last partial vector through masked loads and
+/// stores; bit-identical to [`activation::apply`].
+///
+/// # Safety
+/// The CPU supports AVX-512 F.
+#[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+pub unsafe fn apply(act: Activation, v: &mut [f32]) {
+    if !matches!(act, Activation::Silu | Activation::Elu) {
+        return activation::apply(act, v);
+    }
+    let (vectors, rest) = v.as_chunks_mut::<16>();
+    for lanes in vectors {
+        let x = _mm512_loadu_ps(lanes.as_ptr());
+        _mm512_storeu_ps(lanes.as_mut_ptr(), apply_lanes(act, x));
+    }
+    if !rest.is_empty() {
+        let m = (u32::MAX >> (32 - rest.len())) as __mmask16;
+        let x = _mm512_maskz_loadu_ps(m, rest.as_ptr());
+        _mm512_mask_storeu_ps(rest.as_mut_ptr(), m, apply_lanes(act, x));
+    }
+}
+
+/// `v` in all 16 lanes.
+#[inline(always)]
+unsafe fn splat(v: f32) -> __m512 {
+    _mm512_set1_ps(v)
+}
+
+/// [`activation::silu_fast`]: `x / (1 + exp_fast(-x))` after `x =
+/// max(x, -88)`.
+#[inline(always)]
+unsafe fn silu(x: __m512) -> __m512 {
+    // `_mm512_max_ps(x, c)` returns `c` for a NaN `x`, as `f32::max`.
+    let x = _mm512_max_ps(x, splat(-88.0));
+    // exp_fast's argument is `t = max(-x, -87) = -u` (and `t <= 88`).
+    let u = _mm512_min_ps(x, splat(87.0));
+    // n = round(t log2 e), since `t log2 e = u (-log2 e)` exactly.
+    let n = _mm512_roundscale_ps::<ROUND_NEAREST>(_mm512_mul_ps(u, splat(-LOG2E)));
+    // r = (t - n ln2_hi) - n ln2_lo = -s.
+    let s = _mm512_add_ps(
+        _mm512_fmadd_ps(n, splat(LN2_HI), u),
+        _mm512_mul_ps(n, splat(LN2_LO)),
+    );
+    // Horner on `r = -s`: `c + r p = c - s p`, exactly.
+    let mut p = _mm512_sub_ps(splat(1.0 / 120.0), _mm512_mul_ps(s, splat(1.0 / 720.0)));
+    for c in [1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        p = _mm512_sub_ps(splat(c), _mm512_mul_ps(s, p));
+    }
+    let e = _mm512_scalef_ps(p, n);
+    _mm512_div_ps(x, _mm512_add_ps(splat(1.0), e))
+}
+
+/// [`activation::elu_fast`]: `x` where `x > 0`, else `exp_fast(min(x, 0))
+/// - 1`.
+#[inline(always)]
+unsafe fn elu(x: __m512) -> __m512 {
+    // `_mm512_min_ps(x, 0)` returns 0 for a NaN `x`, as `f32::min`; the
+    // result is <= 0, so exp_fast's upper clamp is a no-op.
+    let t = _mm512_max_ps(_mm512_min_ps(x, _mm512_setzero_ps()), splat(-87.0));
+    let n = _mm512_roundscale_ps::<ROUND_NEAREST>(_mm512_mul_ps(t, splat(LOG2E)));
+    let r = _mm512_sub_ps(
+        _mm512_fnmadd_ps(n, splat(LN2_HI), t),
+        _mm512_mul_ps(n, splat(LN2_LO)),
+    );
+    let mut p = _mm512_add_ps(splat(1.0 / 120.0), _mm512_mul_ps(r, splat(1.0 / 720.0)));
+    for c in [1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        p = _mm512_add_ps(splat(c), _mm512_mul_ps(r, p));
+    }
+    let e = _mm512_scalef_ps(p, n);
+    // Not `x > 0` (NaN included): `e - 1`; elsewhere `x`.
+    let not_positive = _mm512_cmp_ps_mask::<_CMP_NGT_UQ>(x, _mm512_setzero_ps());
+    _mm512_mask_sub_ps(x, not_positive, e, splat(1.0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::fpmode::FlushSubnormals;
+    use crate::kernels::KernelPath;
+    use proptest::prelude::*;
+    use std::{vec, vec::Vec};
+
+    const ACTS: [Activation; 5] = [
+        Activation::Identity,
+        Activation::Relu,
+        Activation::Elu,
+        Activation::Tanh,
+        Activation::Silu,
+    ];
+
+    /// Whether this CPU runs the AVX-512 path (skips, or fails where CI
+    /// requires the path, as the kernel suites do).
+    fn supported() -> bool {
+        crate::kernels::tests::supported_or_skip(KernelPath::Avx512)
+    }
+
+    /// The plain twin compiled for the same instruction set, as the
+    /// kernels used it before this module.
+    #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+    unsafe fn plain(act: Activation, v: &mut [f32]) {
+        activation::apply(act, v)
+    }
+
+    /// Runs both on `v` and returns the first lane whose bits differ, as
+    /// (index, input, this module, plain).
+    fn first_difference(act: Activation, v: &[f32]) -> Option<(usize, f32, f32, f32)> {
+        let mut fast = v.to_vec();
+        let mut twin = v.to_vec();
+        // SAFETY: callers checked `supported()`.
+        unsafe {
+            apply(act, &mut fast);
+            plain(act, &mut twin);
+        }
+        (0..v.len())
+            .find(|&i| fast[i].to_bits() != twin[i].to_bits())
+            .map(|i| (i, v[i], fast[i], twin[i]))
+    }
+
+    /// Compares every bit pattern `start, start + step, ...` below 2^32,
+    /// for SiLU and ELU, in chunks of 4,096 lanes (buffers reused: a fresh
+    /// allocation per chunk made the full sweep page-fault bound).
+    fn sweep(start: u64, step: u64) {
+        const CHUNK: usize = 4096;
+        let (mut input, mut fast, mut twin) =
+            (vec![0f32; CHUNK], vec![0f32; CHUNK], vec![0f32; CHUNK]);
+        let mut next = start;
+        while next < 1 << 32 {
+            let mut len = 0;
+            while len < CHUNK && next < 1 << 32 {
+                input[len] = f32::from_bits(next as u32);
+                len += 1;
+                next += step;
+            }
+            for act in [Activation::Silu, Activation::Elu] {
+                fast[..len].copy_from_slice(&input[..len]);
+                twin[..len].copy_from_slice(&input[..len]);
+                // SAFETY: callers checked `supported()`.
+                unsafe {
+                    apply(act, &mut fast[..len]);
+                    plain(act, &mut twin[..len]);
+                }
+                if let Some(i) = (0..len).find(|&i| fast[i].to_bits() != twin[i].to_bits()) {
+                    panic!(
+                        "{act:?}({:e} = {:#010x}): {:e} here, {:e} plain",
+                        input[i],
+                        input[i].to_bits(),
+                        fast[i],
+                        twin[i]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn bit_identical_on_every_input_in_the_ticks_mode() {
+        if !supported() {
+            return;
+        }
+        // The tick's mode (subnormals flushed): all 2^32 bit patterns.
+        let _mode = FlushSubnormals::enter();
+        sweep(0, 1);
+    }
+
+    #[test]
+    fn bit_identical_on_subnormals_and_a_sweep_in_ieee_mode() {
+        if !supported() {
+            return;
+        }
+        // The default mode: every subnormal (both signs), then every 61st
+        // pattern.
+        for sign in [0u64, 1 << 31] {
+            let subnormals: Vec<f32> = (0..1u32 << 23)
+                .map(|m| f32::from_bits(sign as u32 | m))
+                .collect();
+            for act in [Activation::Silu, Activation::Elu] {
+                assert_eq!(first_difference(act, &subnormals), None, "{act:?}");
+            }
+        }
+        sweep(7, 61);
+    }
+
+    #[test]
+    fn bit_identical_on_edge_values_and_ragged_lengths() {
+        let v = vec![
+            f32::NAN,
+            -f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.0,
+            -0.0,
+            1e-40,
+            -1e-40,
+            f32::MIN_POSITIVE,
+            f32::MAX,
+            f32::MIN,
+            87.0,
+            -87.0,
+            87.5,
+            -87.5,
+            88.0,
+            -88.0,
+            88.5,
+            -88.5,
+            9.0,
+            -9.0,
+            1e-30,
+            0.346_573_6,
+            -0.346_573_6,
+        ];
+        if !supported() {
+            return;
+        }
+        for len in 0..=v.len() {
+            for act in ACTS {
+                assert_eq!(
+                    first_difference(act, &v[..len]),
+                    None,
+                    "{act:?}, {len} lanes"
+                );
+            }
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn bit_identical_on_random_lanes(
+            bits in proptest::collection::vec(any::<u32>(), 0..200),
+            scale in -100.0f32..100.0,
+            act in 0usize..5,
+        ) {
+            // Half raw bit patterns, half values in the activations' range.
+            let v: Vec<f32> = bits
+                .iter()
+                .enumerate()
+                .map(|(i, &b)| {
+                    if i % 2 == 0 {
+                        f32::from_bits(b)
+                    } else {
+                        (b as f32 / u32::MAX as f32 - 0.5) * scale
+                    }
+                })
+                .collect();
+            if supported() {
+                prop_assert_eq!(first_difference(ACTS[act], &v), None);
+            }
+        }
+    }
+}
