@@ -99,22 +99,25 @@ unsafe fn store(g: &mut [f32; 8 * GROUP], v: &[__m256; GROUP]) {
 }
 
 /// `x / (1 + exp_fast(-x))` after `x = max(x, -88)`, as
-/// [`activation::silu_fast`].
+/// [`activation::silu_fast`], with the negation folded into the signs
+/// (see [`exp_group`]).
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
 unsafe fn silu_group(g: &mut [f32; 8 * GROUP]) {
     let mut x = load(g);
-    let mut e = x;
+    let mut u = x;
     for k in 0..GROUP {
         // `_mm256_max_ps(x, c)` returns `c` for a NaN `x`, as `f32::max`.
         x[k] = _mm256_max_ps(x[k], splat(-88.0));
-        e[k] = _mm256_xor_ps(x[k], splat(-0.0));
+        // exp_fast's argument is `t = max(-x, -87) = -u` (and `t <= 88`,
+        // so its upper clamp is a no-op).
+        u[k] = _mm256_min_ps(x[k], splat(87.0));
     }
-    exp_group(&mut e);
+    exp_group::<true>(&mut u);
     for k in 0..GROUP {
-        e[k] = _mm256_div_ps(x[k], _mm256_add_ps(splat(1.0), e[k]));
+        u[k] = _mm256_div_ps(x[k], _mm256_add_ps(splat(1.0), u[k]));
     }
-    store(g, &e);
+    store(g, &u);
 }
 
 /// `x` where `x > 0`, else `exp_fast(min(x, 0)) - 1`, as
@@ -125,10 +128,11 @@ unsafe fn elu_group(g: &mut [f32; 8 * GROUP]) {
     let x = load(g);
     let mut e = x;
     for k in 0..GROUP {
-        // `_mm256_min_ps(x, 0)` returns 0 for a NaN `x`, as `f32::min`.
-        e[k] = _mm256_min_ps(x[k], _mm256_setzero_ps());
+        // `_mm256_min_ps(x, 0)` returns 0 for a NaN `x`, as `f32::min`;
+        // the result is <= 0, so exp_fast's upper clamp is a no-op.
+        e[k] = _mm256_max_ps(_mm256_min_ps(x[k], _mm256_setzero_ps()), splat(-87.0));
     }
-    exp_group(&mut e);
+    exp_group::<false>(&mut e);
     for k in 0..GROUP {
         let positive = _mm256_cmp_ps::<_CMP_GT_OQ>(x[k], _mm256_setzero_ps());
         e[k] = _mm256_blendv_ps(_mm256_sub_ps(e[k], splat(1.0)), x[k], positive);
@@ -136,23 +140,41 @@ unsafe fn elu_group(g: &mut [f32; 8 * GROUP]) {
     store(g, &e);
 }
 
-/// [`activation::exp_fast`] in place on [`GROUP`] vectors, each stage on
-/// all of them before the next.
+/// [`activation::exp_fast`] in place on [`GROUP`] vectors already
+/// clamped to its range, each stage on all of them before the next; where
+/// `NEGATED`, of `-v` (SiLU's `exp(-x)`). Bit-identical to it:
+/// - `x - n ln2_hi` is one fused multiply-add: `n ln2_hi` is exact in f32
+///   for every `|n| <= 127` (`ln2_hi` has 15 significant bits), so the
+///   fused and the separate operations round the same sum;
+/// - with `t = -v`, `t log2(e) = v (-log2(e))` exactly (so `n` and the
+///   scale are the same bits), the reduced argument is `r = -s` with `s =
+///   (v + n ln2_hi) + n ln2_lo`, and each Horner step `c + r p` is computed
+///   as `c - s p`: every value changes sign exactly, none its rounding.
 #[inline(always)]
-unsafe fn exp_group(v: &mut [__m256; GROUP]) {
+unsafe fn exp_group<const NEGATED: bool>(v: &mut [__m256; GROUP]) {
     use activation::{LN2_HI, LN2_LO, LOG2E, ROUND_MAGIC};
+    let log2e = if NEGATED { -LOG2E } else { LOG2E };
     let mut shifted = *v;
     for k in 0..GROUP {
-        v[k] = _mm256_min_ps(_mm256_max_ps(v[k], splat(-87.0)), splat(88.0));
-        shifted[k] = _mm256_add_ps(_mm256_mul_ps(v[k], splat(LOG2E)), splat(ROUND_MAGIC));
+        shifted[k] = _mm256_add_ps(_mm256_mul_ps(v[k], splat(log2e)), splat(ROUND_MAGIC));
     }
     stage_barrier(&mut shifted);
     let mut r = *v;
     let mut scale = *v;
     for k in 0..GROUP {
         let n = _mm256_sub_ps(shifted[k], splat(ROUND_MAGIC));
-        let hi = _mm256_sub_ps(v[k], _mm256_mul_ps(n, splat(LN2_HI)));
-        r[k] = _mm256_sub_ps(hi, _mm256_mul_ps(n, splat(LN2_LO)));
+        // r = (t - n ln2_hi) - n ln2_lo, or s = -r where NEGATED.
+        r[k] = if NEGATED {
+            _mm256_add_ps(
+                _mm256_fmadd_ps(n, splat(LN2_HI), v[k]),
+                _mm256_mul_ps(n, splat(LN2_LO)),
+            )
+        } else {
+            _mm256_sub_ps(
+                _mm256_fnmadd_ps(n, splat(LN2_HI), v[k]),
+                _mm256_mul_ps(n, splat(LN2_LO)),
+            )
+        };
         // 2^n from the low mantissa bits of `shifted`: `(n + 127) << 23`.
         let biased = _mm256_add_epi32(
             _mm256_castps_si256(shifted[k]),
@@ -163,12 +185,12 @@ unsafe fn exp_group(v: &mut [__m256; GROUP]) {
     stage_barrier(&mut r);
     let mut p = r;
     for k in 0..GROUP {
-        p[k] = _mm256_add_ps(splat(1.0 / 120.0), _mm256_mul_ps(r[k], splat(1.0 / 720.0)));
+        p[k] = horner_step::<NEGATED>(1.0 / 120.0, r[k], splat(1.0 / 720.0));
     }
     stage_barrier(&mut p);
     for c in [1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
         for k in 0..GROUP {
-            p[k] = _mm256_add_ps(splat(c), _mm256_mul_ps(r[k], p[k]));
+            p[k] = horner_step::<NEGATED>(c, r[k], p[k]);
         }
         stage_barrier(&mut p);
     }
@@ -177,9 +199,22 @@ unsafe fn exp_group(v: &mut [__m256; GROUP]) {
     }
 }
 
+/// One Horner step of [`exp_group`]: `c + r p`, or `c - s p` where
+/// `NEGATED` (`r` holds `s = -r` then).
+#[inline(always)]
+unsafe fn horner_step<const NEGATED: bool>(c: f32, r: __m256, p: __m256) -> __m256 {
+    if NEGATED {
+        _mm256_sub_ps(splat(c), _mm256_mul_ps(r, p))
+    } else {
+        _mm256_add_ps(splat(c), _mm256_mul_ps(r, p))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernels::fpmode::FlushSubnormals;
+    use crate::kernels::tests::{subnormal_patterns, sweep_bit_patterns};
     use crate::kernels::KernelPath;
     use proptest::prelude::*;
     use std::{vec, vec::Vec};
@@ -196,6 +231,38 @@ mod tests {
     /// requires the path, as the kernel suites do).
     fn supported() -> bool {
         crate::kernels::tests::supported_or_skip(KernelPath::Avx2)
+    }
+
+    /// The plain twin compiled for the same instruction set.
+    #[target_feature(enable = "avx2,fma,f16c")]
+    unsafe fn plain(act: Activation, v: &mut [f32]) {
+        activation::apply(act, v)
+    }
+
+    #[test]
+    fn bit_identical_on_every_input_in_the_ticks_mode() {
+        if !supported() {
+            return;
+        }
+        // The tick's mode (subnormals flushed): all 2^32 bit patterns.
+        let _mode = FlushSubnormals::enter();
+        // SAFETY: `supported()` checked AVX2, FMA and F16C.
+        unsafe { sweep_bit_patterns(0, 1, apply, plain) };
+    }
+
+    #[test]
+    fn bit_identical_on_subnormals_and_a_sweep_in_ieee_mode() {
+        if !supported() {
+            return;
+        }
+        // The default mode: every subnormal, then every 61st pattern.
+        for v in subnormal_patterns() {
+            for act in [Activation::Silu, Activation::Elu] {
+                assert_eq!(first_difference(act, &v), None, "{act:?}");
+            }
+        }
+        // SAFETY: as above.
+        unsafe { sweep_bit_patterns(7, 61, apply, plain) };
     }
 
     /// Runs both on `v` and returns the first lane whose bits differ, as

@@ -141,6 +141,7 @@ unsafe fn elu(x: __m512) -> __m512 {
 mod tests {
     use super::*;
     use crate::kernels::fpmode::FlushSubnormals;
+    use crate::kernels::tests::{subnormal_patterns, sweep_bit_patterns};
     use crate::kernels::KernelPath;
     use proptest::prelude::*;
     use std::{vec, vec::Vec};
@@ -181,42 +182,6 @@ mod tests {
             .map(|i| (i, v[i], fast[i], twin[i]))
     }
 
-    /// Compares every bit pattern `start, start + step, ...` below 2^32,
-    /// for SiLU and ELU, in chunks of 4,096 lanes (buffers reused: a fresh
-    /// allocation per chunk made the full sweep page-fault bound).
-    fn sweep(start: u64, step: u64) {
-        const CHUNK: usize = 4096;
-        let (mut input, mut fast, mut twin) =
-            (vec![0f32; CHUNK], vec![0f32; CHUNK], vec![0f32; CHUNK]);
-        let mut next = start;
-        while next < 1 << 32 {
-            let mut len = 0;
-            while len < CHUNK && next < 1 << 32 {
-                input[len] = f32::from_bits(next as u32);
-                len += 1;
-                next += step;
-            }
-            for act in [Activation::Silu, Activation::Elu] {
-                fast[..len].copy_from_slice(&input[..len]);
-                twin[..len].copy_from_slice(&input[..len]);
-                // SAFETY: callers checked `supported()`.
-                unsafe {
-                    apply(act, &mut fast[..len]);
-                    plain(act, &mut twin[..len]);
-                }
-                if let Some(i) = (0..len).find(|&i| fast[i].to_bits() != twin[i].to_bits()) {
-                    panic!(
-                        "{act:?}({:e} = {:#010x}): {:e} here, {:e} plain",
-                        input[i],
-                        input[i].to_bits(),
-                        fast[i],
-                        twin[i]
-                    );
-                }
-            }
-        }
-    }
-
     #[test]
     fn bit_identical_on_every_input_in_the_ticks_mode() {
         if !supported() {
@@ -224,7 +189,8 @@ mod tests {
         }
         // The tick's mode (subnormals flushed): all 2^32 bit patterns.
         let _mode = FlushSubnormals::enter();
-        sweep(0, 1);
+        // SAFETY: `supported()` checked AVX-512 F.
+        unsafe { sweep_bit_patterns(0, 1, apply, plain) };
     }
 
     #[test]
@@ -232,17 +198,14 @@ mod tests {
         if !supported() {
             return;
         }
-        // The default mode: every subnormal (both signs), then every 61st
-        // pattern.
-        for sign in [0u64, 1 << 31] {
-            let subnormals: Vec<f32> = (0..1u32 << 23)
-                .map(|m| f32::from_bits(sign as u32 | m))
-                .collect();
+        // The default mode: every subnormal, then every 61st pattern.
+        for v in subnormal_patterns() {
             for act in [Activation::Silu, Activation::Elu] {
-                assert_eq!(first_difference(act, &subnormals), None, "{act:?}");
+                assert_eq!(first_difference(act, &v), None, "{act:?}");
             }
         }
-        sweep(7, 61);
+        // SAFETY: as above.
+        unsafe { sweep_bit_patterns(7, 61, apply, plain) };
     }
 
     #[test]
