@@ -4,9 +4,11 @@
 //!
 //! Why: the 16-lane kernels apply the activation in each block's epilogue,
 //! and on the AMD EPYC (Zen 4) the activations cost 3 to 4 us of a tick
-//! (`docs/inference-core.md`). [`activation::silu_fast`] compiles to 29
-//! vector operations, [`activation::elu_fast`] to 29; here they take 22
-//! and 22, with the same IEEE results:
+//! (`docs/inference-core.md`). [`activation::silu_fast`] and
+//! [`activation::elu_fast`] compile to 28 vector operations each on
+//! AVX-512 (ELU to 27 where the compiler folds its select into a masked
+//! store; 24 of them the exponential's); here they take 22 each, with the
+//! same IEEE results:
 //! - the rounding of `x log2(e)` to an integer `n` is one `vrndscaleps`
 //!   (round to nearest even) instead of adding and subtracting
 //!   [`activation::ROUND_MAGIC`]: the same integer (its zero may carry the
@@ -47,7 +49,8 @@ const ROUND_NEAREST: i32 = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
 /// the vector through memory.
 ///
 /// # Safety
-/// The CPU supports AVX-512 F, and the caller enables it.
+/// The CPU supports AVX-512 F, and the caller enables it (every caller is
+/// an AVX-512 kernel or [`apply`]).
 #[inline(always)]
 pub unsafe fn apply_lanes(act: Activation, v: __m512) -> __m512 {
     match act {
@@ -67,7 +70,8 @@ pub unsafe fn apply_lanes(act: Activation, v: __m512) -> __m512 {
 /// stores; bit-identical to [`activation::apply`].
 ///
 /// # Safety
-/// The CPU supports AVX-512 F.
+/// The CPU supports AVX-512 F and BW (and the AVX2, FMA and F16C every
+/// AVX-512 path has).
 #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
 pub unsafe fn apply(act: Activation, v: &mut [f32]) {
     if !matches!(act, Activation::Silu | Activation::Elu) {

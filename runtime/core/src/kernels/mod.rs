@@ -551,9 +551,11 @@ pub fn dense_layer(
 /// as [`count_nonfinite`] counts them). Results are bit-identical to
 /// [`dense_layer`], then [`count_nonfinite`], then [`activate`]: the packed
 /// SIMD kernels (x86 and NEON, every dtype) count in each row block's
-/// epilogue, in registers, and apply [`activation::apply`] itself there
-/// too, except the 8-lane AVX2 kernels, which apply it in one pass over
-/// the layer's outputs after its last block (`x86::activate_after_layer_avx2`);
+/// epilogue, in registers, and apply the activation there too
+/// ([`activation::apply`] itself on NEON, its bit-identical 16-lane twin
+/// `activation_avx512::apply_lanes` on AVX-512), except the 8-lane AVX2
+/// kernels, which apply it in one pass over the layer's outputs after its
+/// last block (`x86::activate_after_layer_avx2`);
 /// the file-layout kernels and the portable packed loops run the three
 /// passes.
 #[allow(clippy::too_many_arguments)]

@@ -297,14 +297,19 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
 /// An activation kernel under test: `act` applied to the lanes in place.
 pub(super) type ActivationKernel = unsafe fn(Activation, &mut [f32]);
 
+#[cfg(target_arch = "x86_64")]
 /// Checks `fast` against `plain` bit for bit, for SiLU and ELU, on every
 /// bit pattern `start, start + step, ...` below 2^32 (`step` 1: all of
 /// them, NaNs, infinities and subnormals included), in chunks of 4,096
 /// lanes with the buffers reused (an allocation per chunk made the full
-/// sweep page-fault bound). Panics at the first differing lane.
+/// sweep page-fault bound). Panics at the first differing lane. The chunks
+/// are whole vectors, so only a sweep whose last chunk is partial (`step`
+/// 61: 3,156 lanes) reaches the kernels' ragged tails; the modules' edge
+/// tests cover those lengths.
 ///
 /// # Safety
 /// The CPU runs both kernels.
@@ -342,6 +347,7 @@ pub(super) unsafe fn sweep_bit_patterns(
     }
 }
 
+#[cfg(target_arch = "x86_64")]
 /// Every subnormal bit pattern of both signs (2^24), for
 /// [`sweep_bit_patterns`]'s check in the default (IEEE) mode.
 pub(super) fn subnormal_patterns() -> impl Iterator<Item = Vec<f32>> {
@@ -781,7 +787,10 @@ fn check_layer_act(path: KernelPath, p: &Problem, poison: bool) {
                 let mut want = vec![0f32; p.rows];
                 dense_layer(k, &w, pk.as_ref(), &p.x, &b, &mut want, &mut xq, &mut words).unwrap();
                 let n_want = count_nonfinite(&want);
-                activate(k, act, &mut want);
+                // The plain twin, not `activate`: on the SIMD paths that is
+                // the path's own activation kernel, which the fused
+                // epilogues also call.
+                activation::apply(act, &mut want);
                 let mut got = vec![0f32; p.rows];
                 let n_got = dense_layer_act(
                     k,
