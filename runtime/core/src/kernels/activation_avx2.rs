@@ -213,19 +213,9 @@ unsafe fn horner_step<const NEGATED: bool>(c: f32, r: __m256, p: __m256) -> __m2
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::fpmode::FlushSubnormals;
-    use crate::kernels::tests::{subnormal_patterns, sweep_bit_patterns};
+    use crate::kernels::activation_checks::{self as checks, ACTIVATIONS};
     use crate::kernels::KernelPath;
     use proptest::prelude::*;
-    use std::{vec, vec::Vec};
-
-    const ACTS: [Activation; 5] = [
-        Activation::Identity,
-        Activation::Relu,
-        Activation::Elu,
-        Activation::Tanh,
-        Activation::Silu,
-    ];
 
     /// Whether this CPU runs the AVX2 path (skips, or fails where CI
     /// requires the path, as the kernel suites do).
@@ -241,82 +231,25 @@ mod tests {
 
     #[test]
     fn bit_identical_on_every_input_in_the_ticks_mode() {
-        if !supported() {
-            return;
+        if supported() {
+            // SAFETY: `supported()` checked the path's instruction set.
+            unsafe { checks::check_every_input_in_the_ticks_mode(apply, plain) };
         }
-        // The tick's mode (subnormals flushed): all 2^32 bit patterns.
-        let _mode = FlushSubnormals::enter();
-        // SAFETY: `supported()` checked AVX2, FMA and F16C.
-        unsafe { sweep_bit_patterns(0, 1, apply, plain) };
     }
 
     #[test]
     fn bit_identical_on_subnormals_and_a_sweep_in_ieee_mode() {
-        if !supported() {
-            return;
+        if supported() {
+            // SAFETY: as above.
+            unsafe { checks::check_subnormals_and_a_sweep_in_ieee_mode(apply, plain) };
         }
-        // The default mode: every subnormal, then every 61st pattern.
-        for v in subnormal_patterns() {
-            for act in [Activation::Silu, Activation::Elu] {
-                assert_eq!(first_difference(act, &v), None, "{act:?}");
-            }
-        }
-        // SAFETY: as above.
-        unsafe { sweep_bit_patterns(7, 61, apply, plain) };
-    }
-
-    /// Runs both on `v` and returns the first lane whose bits differ, as
-    /// (index, input, interleaved, plain).
-    fn first_difference(act: Activation, v: &[f32]) -> Option<(usize, f32, f32, f32)> {
-        let mut fast = v.to_vec();
-        // SAFETY: callers checked `supported()`.
-        unsafe { apply(act, &mut fast) };
-        let mut plain = v.to_vec();
-        activation::apply(act, &mut plain);
-        (0..v.len())
-            .find(|&i| fast[i].to_bits() != plain[i].to_bits())
-            .map(|i| (i, v[i], fast[i], plain[i]))
     }
 
     #[test]
-    fn bit_identical_on_edge_values() {
-        let mut v = vec![
-            f32::NAN,
-            -f32::NAN,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            0.0,
-            -0.0,
-            1e-40,
-            -1e-40,
-            f32::MIN_POSITIVE,
-            f32::MAX,
-            f32::MIN,
-            87.0,
-            -87.0,
-            87.5,
-            -87.5,
-            88.0,
-            -88.0,
-            88.5,
-            -88.5,
-            9.0,
-            -9.0,
-            1e-30,
-        ];
-        // Every 2^20-th bit pattern, then a length with a ragged tail.
-        v.extend((0..4096u32).map(|i| f32::from_bits(i << 20)));
-        v.extend((0..37).map(|i| i as f32 * 0.37 - 7.0));
-        if !supported() {
-            return;
-        }
-        for act in ACTS {
-            assert_eq!(
-                first_difference(act, &v),
-                None,
-                "{act:?} of {} lanes",
-                v.len()
-            );
+    fn bit_identical_on_edge_values_and_ragged_lengths() {
+        if supported() {
+            // SAFETY: as above.
+            unsafe { checks::check_edge_values(apply, plain) };
         }
     }
 
@@ -327,20 +260,11 @@ mod tests {
             scale in -100.0f32..100.0,
             act in 0usize..5,
         ) {
-            // Half raw bit patterns, half values in the activations' range.
-            let v: Vec<f32> = bits
-                .iter()
-                .enumerate()
-                .map(|(i, &b)| {
-                    if i % 2 == 0 {
-                        f32::from_bits(b)
-                    } else {
-                        (b as f32 / u32::MAX as f32 - 0.5) * scale
-                    }
-                })
-                .collect();
+            let v = checks::random_lanes(&bits, scale);
             if supported() {
-                prop_assert_eq!(first_difference(ACTS[act], &v), None);
+                // SAFETY: as above.
+                let d = unsafe { checks::first_difference(apply, plain, ACTIVATIONS[act], &v) };
+                prop_assert_eq!(d, None);
             }
         }
     }

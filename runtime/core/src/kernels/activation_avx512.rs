@@ -110,12 +110,7 @@ unsafe fn silu(x: __m512) -> __m512 {
         _mm512_fmadd_ps(n, splat(LN2_HI), u),
         _mm512_mul_ps(n, splat(LN2_LO)),
     );
-    // Horner on `r = -s`: `c + r p = c - s p`, exactly.
-    let mut p = _mm512_sub_ps(splat(1.0 / 120.0), _mm512_mul_ps(s, splat(1.0 / 720.0)));
-    for c in [1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
-        p = _mm512_sub_ps(splat(c), _mm512_mul_ps(s, p));
-    }
-    let e = _mm512_scalef_ps(p, n);
+    let e = _mm512_scalef_ps(horner::<true>(s), n);
     _mm512_div_ps(x, _mm512_add_ps(splat(1.0), e))
 }
 
@@ -131,32 +126,38 @@ unsafe fn elu(x: __m512) -> __m512 {
         _mm512_fnmadd_ps(n, splat(LN2_HI), t),
         _mm512_mul_ps(n, splat(LN2_LO)),
     );
-    let mut p = _mm512_add_ps(splat(1.0 / 120.0), _mm512_mul_ps(r, splat(1.0 / 720.0)));
-    for c in [1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
-        p = _mm512_add_ps(splat(c), _mm512_mul_ps(r, p));
-    }
-    let e = _mm512_scalef_ps(p, n);
+    let e = _mm512_scalef_ps(horner::<false>(r), n);
     // Not `x > 0` (NaN included): `e - 1`; elsewhere `x`.
     let not_positive = _mm512_cmp_ps_mask::<_CMP_NGT_UQ>(x, _mm512_setzero_ps());
     _mm512_mask_sub_ps(x, not_positive, e, splat(1.0))
 }
 
+/// The exponential's degree-6 polynomial in its reduced argument `r`,
+/// Horner's scheme with separate multiplies and adds: `p = c + r p` per
+/// step; where `NEGATED`, given `s = -r`, each step as `c - s p` (the
+/// same values exactly).
+#[inline(always)]
+unsafe fn horner<const NEGATED: bool>(r: __m512) -> __m512 {
+    let step = |c: f32, p: __m512| {
+        if NEGATED {
+            _mm512_sub_ps(splat(c), _mm512_mul_ps(r, p))
+        } else {
+            _mm512_add_ps(splat(c), _mm512_mul_ps(r, p))
+        }
+    };
+    let mut p = step(1.0 / 120.0, splat(1.0 / 720.0));
+    for c in [1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        p = step(c, p);
+    }
+    p
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::fpmode::FlushSubnormals;
-    use crate::kernels::tests::{subnormal_patterns, sweep_bit_patterns};
+    use crate::kernels::activation_checks::{self as checks, ACTIVATIONS};
     use crate::kernels::KernelPath;
     use proptest::prelude::*;
-    use std::{vec, vec::Vec};
-
-    const ACTS: [Activation; 5] = [
-        Activation::Identity,
-        Activation::Relu,
-        Activation::Elu,
-        Activation::Tanh,
-        Activation::Silu,
-    ];
 
     /// Whether this CPU runs the AVX-512 path (skips, or fails where CI
     /// requires the path, as the kernel suites do).
@@ -164,93 +165,33 @@ mod tests {
         crate::kernels::tests::supported_or_skip(KernelPath::Avx512)
     }
 
-    /// The plain twin compiled for the same instruction set, as the
-    /// kernels used it before this module.
+    /// The plain twin compiled for the same instruction set.
     #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
     unsafe fn plain(act: Activation, v: &mut [f32]) {
         activation::apply(act, v)
     }
 
-    /// Runs both on `v` and returns the first lane whose bits differ, as
-    /// (index, input, this module, plain).
-    fn first_difference(act: Activation, v: &[f32]) -> Option<(usize, f32, f32, f32)> {
-        let mut fast = v.to_vec();
-        let mut twin = v.to_vec();
-        // SAFETY: callers checked `supported()`.
-        unsafe {
-            apply(act, &mut fast);
-            plain(act, &mut twin);
-        }
-        (0..v.len())
-            .find(|&i| fast[i].to_bits() != twin[i].to_bits())
-            .map(|i| (i, v[i], fast[i], twin[i]))
-    }
-
     #[test]
     fn bit_identical_on_every_input_in_the_ticks_mode() {
-        if !supported() {
-            return;
+        if supported() {
+            // SAFETY: `supported()` checked the path's instruction set.
+            unsafe { checks::check_every_input_in_the_ticks_mode(apply, plain) };
         }
-        // The tick's mode (subnormals flushed): all 2^32 bit patterns.
-        let _mode = FlushSubnormals::enter();
-        // SAFETY: `supported()` checked AVX-512 F.
-        unsafe { sweep_bit_patterns(0, 1, apply, plain) };
     }
 
     #[test]
     fn bit_identical_on_subnormals_and_a_sweep_in_ieee_mode() {
-        if !supported() {
-            return;
+        if supported() {
+            // SAFETY: as above.
+            unsafe { checks::check_subnormals_and_a_sweep_in_ieee_mode(apply, plain) };
         }
-        // The default mode: every subnormal, then every 61st pattern.
-        for v in subnormal_patterns() {
-            for act in [Activation::Silu, Activation::Elu] {
-                assert_eq!(first_difference(act, &v), None, "{act:?}");
-            }
-        }
-        // SAFETY: as above.
-        unsafe { sweep_bit_patterns(7, 61, apply, plain) };
     }
 
     #[test]
     fn bit_identical_on_edge_values_and_ragged_lengths() {
-        let v = vec![
-            f32::NAN,
-            -f32::NAN,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            0.0,
-            -0.0,
-            1e-40,
-            -1e-40,
-            f32::MIN_POSITIVE,
-            f32::MAX,
-            f32::MIN,
-            87.0,
-            -87.0,
-            87.5,
-            -87.5,
-            88.0,
-            -88.0,
-            88.5,
-            -88.5,
-            9.0,
-            -9.0,
-            1e-30,
-            0.346_573_6,
-            -0.346_573_6,
-        ];
-        if !supported() {
-            return;
-        }
-        for len in 0..=v.len() {
-            for act in ACTS {
-                assert_eq!(
-                    first_difference(act, &v[..len]),
-                    None,
-                    "{act:?}, {len} lanes"
-                );
-            }
+        if supported() {
+            // SAFETY: as above.
+            unsafe { checks::check_edge_values(apply, plain) };
         }
     }
 
@@ -261,20 +202,11 @@ mod tests {
             scale in -100.0f32..100.0,
             act in 0usize..5,
         ) {
-            // Half raw bit patterns, half values in the activations' range.
-            let v: Vec<f32> = bits
-                .iter()
-                .enumerate()
-                .map(|(i, &b)| {
-                    if i % 2 == 0 {
-                        f32::from_bits(b)
-                    } else {
-                        (b as f32 / u32::MAX as f32 - 0.5) * scale
-                    }
-                })
-                .collect();
+            let v = checks::random_lanes(&bits, scale);
             if supported() {
-                prop_assert_eq!(first_difference(ACTS[act], &v), None);
+                // SAFETY: as above.
+                let d = unsafe { checks::first_difference(apply, plain, ACTIVATIONS[act], &v) };
+                prop_assert_eq!(d, None);
             }
         }
     }

@@ -14,6 +14,8 @@ pub mod activation;
 mod activation_avx2;
 #[cfg(target_arch = "x86_64")]
 mod activation_avx512;
+#[cfg(all(test, target_arch = "x86_64"))]
+mod activation_checks;
 pub mod fpmode;
 pub mod matrix;
 pub mod numeric;

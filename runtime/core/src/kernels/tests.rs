@@ -297,65 +297,6 @@ fn check_all_dtypes(path: KernelPath, p: &Problem) {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-/// An activation kernel under test: `act` applied to the lanes in place.
-pub(super) type ActivationKernel = unsafe fn(Activation, &mut [f32]);
-
-#[cfg(target_arch = "x86_64")]
-/// Checks `fast` against `plain` bit for bit, for SiLU and ELU, on every
-/// bit pattern `start, start + step, ...` below 2^32 (`step` 1: all of
-/// them, NaNs, infinities and subnormals included), in chunks of 4,096
-/// lanes with the buffers reused (an allocation per chunk made the full
-/// sweep page-fault bound). Panics at the first differing lane. The chunks
-/// are whole vectors, so only a sweep whose last chunk is partial (`step`
-/// 61: 3,156 lanes) reaches the kernels' ragged tails; the modules' edge
-/// tests cover those lengths.
-///
-/// # Safety
-/// The CPU runs both kernels.
-pub(super) unsafe fn sweep_bit_patterns(
-    start: u64,
-    step: u64,
-    fast: ActivationKernel,
-    plain: ActivationKernel,
-) {
-    const CHUNK: usize = 4096;
-    let (mut input, mut a, mut b) = (vec![0f32; CHUNK], vec![0f32; CHUNK], vec![0f32; CHUNK]);
-    let mut next = start;
-    while next < 1 << 32 {
-        let mut len = 0;
-        while len < CHUNK && next < 1 << 32 {
-            input[len] = f32::from_bits(next as u32);
-            len += 1;
-            next += step;
-        }
-        for act in [Activation::Silu, Activation::Elu] {
-            a[..len].copy_from_slice(&input[..len]);
-            b[..len].copy_from_slice(&input[..len]);
-            fast(act, &mut a[..len]);
-            plain(act, &mut b[..len]);
-            if let Some(i) = (0..len).find(|&i| a[i].to_bits() != b[i].to_bits()) {
-                panic!(
-                    "{act:?}({:e} = {:#010x}): {:e} fast, {:e} plain",
-                    input[i],
-                    input[i].to_bits(),
-                    a[i],
-                    b[i]
-                );
-            }
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-/// Every subnormal bit pattern of both signs (2^24), for
-/// [`sweep_bit_patterns`]'s check in the default (IEEE) mode.
-pub(super) fn subnormal_patterns() -> impl Iterator<Item = Vec<f32>> {
-    [0u32, 1 << 31]
-        .into_iter()
-        .map(|sign| (0..1u32 << 23).map(|m| f32::from_bits(sign | m)).collect())
-}
-
 /// Whether this CPU runs `path`; if not, prints a SKIP line, or fails
 /// where CI requires the path: CI lists the paths this machine must run
 /// (from its CPU flags) in `DREAMFLOW_REQUIRE_KERNELS`.
