@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs everything the tests need, idempotently: Debian packages
-# (valgrind, qemu-user, the aarch64 cross linker and libc), Rust targets
+# (valgrind, qemu-user, the aarch64 cross linker, binutils and libc, gcc
+# for the qemu instruction-count plugin), Rust targets
 # (aarch64-unknown-linux-gnu, thumbv7em-none-eabihf), rustfmt and clippy,
 # cargo-fuzz for the nightly toolchain, and a Python virtual environment
 # (model_export with torch, the training extras (rsl_rl, tqdm, matplotlib), maturin). Safe to run on every CI run.
@@ -10,6 +11,8 @@ need_apt=()
 command -v valgrind >/dev/null || need_apt+=(valgrind)
 command -v qemu-aarch64 >/dev/null || need_apt+=(qemu-user)
 command -v aarch64-linux-gnu-gcc >/dev/null || need_apt+=(gcc-aarch64-linux-gnu)
+command -v aarch64-linux-gnu-nm >/dev/null || need_apt+=(binutils-aarch64-linux-gnu)
+command -v gcc >/dev/null || need_apt+=(gcc)
 [ -e /usr/aarch64-linux-gnu/lib/libc.so.6 ] || need_apt+=(libc6-dev-arm64-cross)
 if [ ${#need_apt[@]} -gt 0 ]; then
   echo "setup: installing Debian packages: ${need_apt[*]}"

@@ -10,7 +10,9 @@
 #      link protocol, and dreamflow run --config against the robot and map
 #      stubs over pseudo-terminals and UDP with injected faults)
 #   4. the core's tests on aarch64 under qemu-user (NEON kernels; the
-#      kernel suite again on a CPU without sdot, QEMU_CPU=cortex-a72)
+#      kernel suite again on a CPU without sdot, QEMU_CPU=cortex-a72); the
+#      NEON tick's instruction count, counted by a qemu plugin, the same
+#      for every input class and dtype (tools/bench/python/neon_icount.py)
 #   5. the core and the link protocol crate built for thumbv7em-none-eabihf
 #      (no_std, no allocator; clippy with warnings denied there too), and a
 #      no_std static library linking the core
@@ -70,6 +72,9 @@ DREAMFLOW_REQUIRE_KERNELS=neon,neon-dotprod cargo test -p dreamflow-core --targe
 
 step "core kernel tests (aarch64 without sdot: Cortex-A72 under qemu-user)"
 QEMU_CPU=cortex-a72 DREAMFLOW_REQUIRE_KERNELS=neon cargo test -p dreamflow-core --target aarch64-unknown-linux-gnu --locked --lib kernels::
+
+step "NEON tick instruction count under qemu-user: the same for every input class (qemu plugin)"
+python3 tools/bench/python/neon_icount.py --check
 
 step "core build (thumbv7em-none-eabihf: no_std, no allocator; clippy with warnings denied there too)"
 cargo clippy -q -p dreamflow-core -p dreamflow-link --target thumbv7em-none-eabihf --release --locked -- -D warnings

@@ -175,7 +175,7 @@ mod tests {
     fn bit_identical_on_every_input_in_the_ticks_mode() {
         if supported() {
             // SAFETY: `supported()` checked the path's instruction set.
-            unsafe { checks::check_every_input_in_the_ticks_mode(apply, plain) };
+            unsafe { checks::check_inputs_in_the_ticks_mode(1, apply, plain) };
         }
     }
 
@@ -183,7 +183,7 @@ mod tests {
     fn bit_identical_on_subnormals_and_a_sweep_in_ieee_mode() {
         if supported() {
             // SAFETY: as above.
-            unsafe { checks::check_subnormals_and_a_sweep_in_ieee_mode(apply, plain) };
+            unsafe { checks::check_subnormals_and_a_sweep_in_ieee_mode(1, 61, apply, plain) };
         }
     }
 

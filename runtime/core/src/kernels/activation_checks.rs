@@ -1,5 +1,5 @@
-//! The checks both SIMD activation modules (`activation_avx2`,
-//! `activation_avx512`) run against the plain twin, `activation::apply`
+//! The checks the SIMD activation modules (`activation_avx2`,
+//! `activation_avx512`, `activation_neon`) run against the plain twin, `activation::apply`
 //! compiled for the same instruction set: bit for bit, on every input in
 //! the tick's mode, on subnormals and a sweep in the default mode, on edge
 //! values at every length, and on random lanes. Each module's tests check
@@ -86,34 +86,42 @@ pub(super) unsafe fn sweep_bit_patterns(
     }
 }
 
-/// All 2^32 bit patterns in the tick's mode (subnormals flushed).
+/// Every `step`-th bit pattern in the tick's mode (subnormals flushed);
+/// `step` 1: all 2^32 of them.
 ///
 /// # Safety
 /// The CPU runs both kernels.
-pub(super) unsafe fn check_every_input_in_the_ticks_mode(
+pub(super) unsafe fn check_inputs_in_the_ticks_mode(
+    step: u64,
     fast: ActivationKernel,
     plain: ActivationKernel,
 ) {
     let _mode = FlushSubnormals::enter();
-    sweep_bit_patterns(0, 1, fast, plain);
+    sweep_bit_patterns(0, step, fast, plain);
 }
 
-/// The default (IEEE) mode: every subnormal bit pattern of both signs
-/// (2^24), then every 61st pattern.
+/// The default (IEEE) mode: every `subnormal_step`-th subnormal bit
+/// pattern of both signs (step 1: all 2^24), then every `sweep_step`-th
+/// pattern.
 ///
 /// # Safety
 /// The CPU runs both kernels.
 pub(super) unsafe fn check_subnormals_and_a_sweep_in_ieee_mode(
+    subnormal_step: u32,
+    sweep_step: u64,
     fast: ActivationKernel,
     plain: ActivationKernel,
 ) {
     for sign in [0u32, 1 << 31] {
-        let v: Vec<f32> = (0..1u32 << 23).map(|m| f32::from_bits(sign | m)).collect();
+        let v: Vec<f32> = (0..1u32 << 23)
+            .step_by(subnormal_step as usize)
+            .map(|m| f32::from_bits(sign | m))
+            .collect();
         for act in [Activation::Silu, Activation::Elu] {
             assert_eq!(first_difference(fast, plain, act, &v), None, "{act:?}");
         }
     }
-    sweep_bit_patterns(7, 61, fast, plain);
+    sweep_bit_patterns(7, sweep_step, fast, plain);
 }
 
 /// Every activation on the edge values at every length up to theirs

@@ -14,8 +14,10 @@ pub mod activation;
 mod activation_avx2;
 #[cfg(target_arch = "x86_64")]
 mod activation_avx512;
-#[cfg(all(test, target_arch = "x86_64"))]
+#[cfg(all(test, any(target_arch = "x86_64", target_arch = "aarch64")))]
 mod activation_checks;
+#[cfg(target_arch = "aarch64")]
+mod activation_neon;
 pub mod fpmode;
 pub mod matrix;
 pub mod numeric;
@@ -608,6 +610,9 @@ pub fn activate(kernels: Kernels, act: Activation, v: &mut [f32]) {
         KernelPath::Avx2 => unsafe { x86::activate_avx2(act, v) },
         #[cfg(target_arch = "x86_64")]
         p if p.has_avx512() => unsafe { x86::activate_avx512(act, v) },
+        // SAFETY: NEON is baseline on aarch64.
+        #[cfg(target_arch = "aarch64")]
+        KernelPath::Neon => unsafe { activation_neon::apply(act, v) },
         _ => activation::apply(act, v),
     }
 }

@@ -6,14 +6,19 @@
 //! layouts of `kernels::packed`: f32 in 4 lanes and f16 in 8 lanes (one
 //! 16-byte load widened by `fcvtl`/`fcvtl2` into two f32 vectors), both by
 //! the same generic kernel, so an f16 row's sum is the same FMA sequence as
-//! its widened f32 copy's; int8 in the 16-lane `vpdpbusd` groups with
+//! its widened f32 copy's (32 rows a pass for f32, 32 for f16, one
+//! post-indexed `ldp` per block and column pair); int8 in the 16-lane `vpdpbusd` groups with
 //! `sdot` on signed base-128 digits of the codes, exact, where the CPU has
 //! the dot-product instructions ([`dotprod`]; without them int8 layers stay
-//! on the file layout and [`dense_i8_neon`]).
+//! on the file layout and [`dense_i8_neon`]). The packed kernels' epilogues
+//! add the bias (int8: requantize), count non-finite values and store in
+//! registers, then apply the activation over the layer's outputs in one
+//! pass (`activation_neon`); instruction counts per tick, before and after,
+//! are in `docs/benchmarks.md`.
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
-use super::activation;
+use super::activation_neon;
 use super::matrix::MatRef;
 use super::numeric::requantize;
 use super::quantize;
@@ -186,8 +191,29 @@ pub unsafe fn dense_i8_neon(
 trait LoadBlock<const V: usize> {
     /// Stored weight type.
     type Elem;
+    /// The `4 * V` weights held in the 16 bytes of `raw`, as f32.
+    unsafe fn widen(raw: uint32x4_t) -> [float32x4_t; V];
     /// The `4 * V` weights at `p`, as f32.
-    unsafe fn load(p: *const Self::Elem) -> [float32x4_t; V];
+    #[inline(always)]
+    unsafe fn load(p: *const Self::Elem) -> [float32x4_t; V] {
+        Self::widen(vld1q_u32(p.cast::<u32>()))
+    }
+    /// Two columns of one block (32 bytes) at `*p`, as f32, and `*p`
+    /// moved past them: one post-indexed `ldp`. Inline assembly: left to
+    /// itself, the compiler derived every block's address from the column
+    /// index, five more instructions per 8 FMAs (counted under qemu).
+    #[inline(always)]
+    unsafe fn load_pair(p: &mut *const Self::Elem) -> ([float32x4_t; V], [float32x4_t; V]) {
+        let (a, b): (uint32x4_t, uint32x4_t);
+        core::arch::asm!(
+            "ldp {a:q}, {b:q}, [{p}], #32",
+            p = inout(reg) *p,
+            a = out(vreg) a,
+            b = out(vreg) b,
+            options(readonly, nostack, preserves_flags)
+        );
+        (Self::widen(a), Self::widen(b))
+    }
 }
 
 /// Loads of the 4-lane f32 layout.
@@ -196,8 +222,8 @@ struct F32x4;
 impl LoadBlock<1> for F32x4 {
     type Elem = f32;
     #[inline(always)]
-    unsafe fn load(p: *const f32) -> [float32x4_t; 1] {
-        [vld1q_f32(p)]
+    unsafe fn widen(raw: uint32x4_t) -> [float32x4_t; 1] {
+        [vreinterpretq_f32_u32(raw)]
     }
 }
 
@@ -211,8 +237,7 @@ impl LoadBlock<2> for F16x8 {
     /// f16 is never an f32 subnormal, so FPCR.FZ does not touch it either).
     /// Inline assembly: the f16 vector intrinsics postdate the MSRV.
     #[inline(always)]
-    unsafe fn load(p: *const f16) -> [float32x4_t; 2] {
-        let h = vld1q_u16(p.cast::<u16>());
+    unsafe fn widen(h: uint32x4_t) -> [float32x4_t; 2] {
         let (lo, hi): (float32x4_t, float32x4_t);
         core::arch::asm!(
             "fcvtl {lo:v}.4s, {h:v}.4h",
@@ -239,26 +264,26 @@ unsafe fn float_blocks<L: LoadBlock<V>, const NB: usize, const V: usize>(
     cols: usize,
     xp: *const f32,
 ) -> [[float32x4_t; V]; NB] {
-    let lanes = 4 * V;
     let mut a = [[vdupq_n_f32(0.0); V]; NB];
     let mut c = [[vdupq_n_f32(0.0); V]; NB];
-    let mut i = 0;
-    while i + 2 <= cols {
-        let (x0, x1) = (*xp.add(i), *xp.add(i + 1));
+    // One pointer per block, each moved past its two columns by the load.
+    let mut p: [*const L::Elem; NB] = core::array::from_fn(|k| base.add(k * bs));
+    let mut xq = xp;
+    for _ in 0..cols / 2 {
+        let (x0, x1) = (*xq, *xq.add(1));
+        xq = xq.add(2);
         for k in 0..NB {
-            let r = base.add(k * bs + i * lanes);
-            let (w0, w1) = (L::load(r), L::load(r.add(lanes)));
+            let (w0, w1) = L::load_pair(&mut p[k]);
             for v in 0..V {
                 a[k][v] = vfmaq_n_f32(a[k][v], w0[v], x0);
                 c[k][v] = vfmaq_n_f32(c[k][v], w1[v], x1);
             }
         }
-        i += 2;
     }
-    if i < cols {
-        let x0 = *xp.add(i);
+    if cols % 2 == 1 {
+        let x0 = *xq;
         for k in 0..NB {
-            let w0 = L::load(base.add(k * bs + i * lanes));
+            let w0 = L::load(p[k]);
             for v in 0..V {
                 a[k][v] = vfmaq_n_f32(a[k][v], w0[v], x0);
             }
@@ -272,24 +297,44 @@ unsafe fn float_blocks<L: LoadBlock<V>, const NB: usize, const V: usize>(
     a
 }
 
-/// The epilogue of one block of at most 16 rows whose sums are in `v`
-/// (`n` of them valid): the valid rows' non-finite values counted (the
-/// test of `preprocess::finite_bits`), then `act` applied with
-/// [`activation::apply`] itself, then stored. Bit-identical to storing,
-/// then `kernels::count_nonfinite`, then `kernels::activate`.
+/// The epilogue of a block's last 1 to 3 rows (`v`, bias added): the
+/// non-finite values counted (the test of `preprocess::finite_bits`),
+/// then stored. The activation follows over the whole layer
+/// ([`activation_neon::apply`]).
 #[inline(always)]
-unsafe fn finish_rows(v: &mut [f32], y: *mut f32, act: Activation) -> u32 {
+unsafe fn finish_rows(v: &[f32], y: *mut f32) -> u32 {
     let bad = v.iter().map(|&x| (!finite_bits(x)) as u32).sum();
-    activation::apply(act, v);
     for (r, &s) in v.iter().enumerate() {
         *y.add(r) = s;
     }
     bad
 }
 
-/// `y[j0..] = act(acc + bias[j0..])` for the valid rows of the block's
-/// `4 * V` (at most 8; none when `j0 >= rows`), through [`finish_rows`];
-/// returns the non-finite count.
+/// The non-finite lanes of `v` (exponent bits all ones), counted.
+#[inline(always)]
+unsafe fn count_nonfinite(v: float32x4_t) -> u32 {
+    let exp = vdupq_n_u32(0x7F80_0000);
+    let bad = vceqq_u32(vandq_u32(vreinterpretq_u32_f32(v), exp), exp);
+    vaddvq_u32(vshrq_n_u32::<31>(bad))
+}
+
+/// The epilogue of 4 rows from `j0` whose outputs (bias added) are `v`, in
+/// registers: the non-finite lanes counted, then stored. Bit-identical to
+/// storing, then `kernels::count_nonfinite`.
+///
+/// # Safety
+/// `y` holds rows `j0 .. j0 + 4`.
+#[inline(always)]
+unsafe fn finish_vec(v: float32x4_t, y: *mut f32, j0: usize) -> u32 {
+    vst1q_f32(y.add(j0), v);
+    count_nonfinite(v)
+}
+
+/// `y[j0..] = acc + bias[j0..]` for the valid rows of the block's `4 * V`
+/// (at most 8; none when `j0 >= rows`): each full vector of 4 rows in
+/// registers ([`finish_vec`]), a last 1 to 3 rows through
+/// [`finish_rows`] (which rows are full depends on the shape only).
+/// Returns the non-finite count.
 #[inline(always)]
 unsafe fn finish_rows_f32<const V: usize>(
     acc: [float32x4_t; V],
@@ -297,22 +342,31 @@ unsafe fn finish_rows_f32<const V: usize>(
     y: *mut f32,
     j0: usize,
     rows: usize,
-    act: Activation,
 ) -> u32 {
-    let mut v = [0f32; 8];
+    let mut bad = 0;
     for (k, s) in acc.into_iter().enumerate() {
-        vst1q_f32(v.as_mut_ptr().add(4 * k), s);
+        let j = j0 + 4 * k;
+        if j + 4 <= rows {
+            bad += finish_vec(vaddq_f32(s, vld1q_f32(b.add(j))), y, j);
+        } else if j < rows {
+            let mut v = [0f32; 4];
+            vst1q_f32(v.as_mut_ptr(), s);
+            let n = rows - j;
+            for (r, s) in v.iter_mut().enumerate().take(n) {
+                *s += *b.add(j + r);
+            }
+            bad += finish_rows(&v[..n], y.add(j));
+        }
     }
-    let n = rows.saturating_sub(j0).min(4 * V);
-    for (r, s) in v.iter_mut().enumerate().take(n) {
-        *s += *b.add(j0 + r);
-    }
-    finish_rows(&mut v[..n], y.add(j0), act)
+    bad
 }
 
 /// A packed float layer of `4 * V` lanes: `NB` blocks at a time, then
-/// one; each block finished in the epilogue (bias, non-finite count,
-/// `act`: [`finish_rows_f32`]). Returns the count.
+/// one; each block finished in the epilogue (bias, non-finite count:
+/// [`finish_rows_f32`]), then `act` over the layer's outputs in one pass
+/// ([`activation_neon::apply`]: its constants stay in registers, where
+/// applied per block they were rebuilt each time, and a block's outputs
+/// are still in L1). Returns the count.
 #[inline(always)]
 unsafe fn dense_float_packed<L: LoadBlock<V>, const NB: usize, const V: usize>(
     wp: *const L::Elem,
@@ -332,20 +386,21 @@ unsafe fn dense_float_packed<L: LoadBlock<V>, const NB: usize, const V: usize>(
     while b + NB <= blocks {
         let acc = float_blocks::<L, NB, V>(wp.add(b * bs), bs, cols, xp);
         for (k, v) in acc.into_iter().enumerate() {
-            nonfinite += finish_rows_f32(v, bp, yp, (b + k) * lanes, rows, act);
+            nonfinite += finish_rows_f32(v, bp, yp, (b + k) * lanes, rows);
         }
         b += NB;
     }
     while b < blocks {
         let [v] = float_blocks::<L, 1, V>(wp.add(b * bs), bs, cols, xp);
-        nonfinite += finish_rows_f32(v, bp, yp, b * lanes, rows, act);
+        nonfinite += finish_rows_f32(v, bp, yp, b * lanes, rows);
         b += 1;
     }
+    activation_neon::apply(act, &mut y[..rows]);
     nonfinite
 }
 
-/// f32 dense layer on the packed layout with 4 lanes: four blocks (16
-/// rows) at a time, then one; followed by `act` in the epilogue, returning
+/// f32 dense layer on the packed layout with 4 lanes: eight blocks (32
+/// rows) at a time, then one; followed by `act` over the outputs, returning
 /// the non-finite count before it.
 ///
 /// # Safety
@@ -360,11 +415,11 @@ pub unsafe fn dense_f32_packed_neon(
     y: &mut [f32],
     act: Activation,
 ) -> u32 {
-    dense_float_packed::<F32x4, 4, 1>(data.as_ptr(), rows, cols, x, bias, y, act)
+    dense_float_packed::<F32x4, 8, 1>(data.as_ptr(), rows, cols, x, bias, y, act)
 }
 
 /// f16 dense layer on the packed layout with 8 lanes (widened in
-/// registers): two blocks (16 rows) at a time, then one. Bit-identical to
+/// registers): four blocks (32 rows) at a time, then one. Bit-identical to
 /// [`dense_f32_packed_neon`] on the widened weights (`act` and the count
 /// as there).
 ///
@@ -380,7 +435,7 @@ pub unsafe fn dense_f16_packed_neon(
     y: &mut [f32],
     act: Activation,
 ) -> u32 {
-    dense_float_packed::<F16x8, 2, 2>(data.as_ptr(), rows, cols, x, bias, y, act)
+    dense_float_packed::<F16x8, 4, 2>(data.as_ptr(), rows, cols, x, bias, y, act)
 }
 
 /// Whether the CPU has the Armv8.2 dot-product instructions (FEAT_DotProd,
@@ -555,8 +610,10 @@ macro_rules! sdot_group {
 /// in i32 (`kernels::quantize`): the result equals the reference's i32 sum
 /// bit for bit, and [`requantize`] then rounds it like every int8 kernel.
 /// The stored row sums are not needed. Each block is finished in the
-/// epilogue (requantize, non-finite count, `act`: [`finish_rows`]); returns
-/// the count.
+/// epilogue, 4 rows at a time in registers (requantize with the operations
+/// of [`requantize`] in its order, non-finite count: [`finish_vec`]; a
+/// last 1 to 3 rows through [`finish_rows`]), then `act` over the layer's
+/// outputs ([`activation_neon::apply`]); returns the count.
 ///
 /// # Safety
 /// The CPU has FEAT_DotProd ([`dotprod`]); `q` holds `rows.div_ceil(16) *
@@ -601,20 +658,29 @@ pub unsafe fn dense_i8_packed_sdot(
             p = p.add(64);
             g += 1;
         }
-        let mut acc = [0i32; 16];
+        let j0 = b * 16;
+        let xs = vdupq_n_f32(x_scale);
         for v in 0..4 {
             let s = vaddq_s32(vshlq_n_s32::<7>(ah[v]), al[v]);
-            vst1q_s32(acc.as_mut_ptr().add(4 * v), s);
+            let j = j0 + 4 * v;
+            if j + 4 <= rows {
+                // requantize, 4 rows at a time: the same operations.
+                let scale = vmulq_f32(vld1q_f32(sp.add(j)), xs);
+                let y4 = vaddq_f32(vmulq_f32(vcvtq_f32_s32(s), scale), vld1q_f32(bp.add(j)));
+                nonfinite += finish_vec(y4, yp, j);
+            } else if j < rows {
+                let mut acc = [0i32; 4];
+                vst1q_s32(acc.as_mut_ptr(), s);
+                let n = rows - j;
+                let mut out = [0f32; 4];
+                for (r, (o, &a)) in out.iter_mut().zip(&acc).enumerate().take(n) {
+                    *o = requantize(a, *sp.add(j + r), x_scale, *bp.add(j + r));
+                }
+                nonfinite += finish_rows(&out[..n], yp.add(j));
+            }
         }
-        let j0 = b * 16;
-        let n = (rows - j0).min(16);
-        let mut v = [0f32; 16];
-        for (r, (s, &a)) in v.iter_mut().zip(&acc).enumerate().take(n) {
-            let j = j0 + r;
-            *s = requantize(a, *sp.add(j), x_scale, *bp.add(j));
-        }
-        nonfinite += finish_rows(&mut v[..n], yp.add(j0), act);
     }
+    activation_neon::apply(act, &mut y[..rows]);
     nonfinite
 }
 
