@@ -86,8 +86,9 @@ unsafe fn each_vector(v: &mut [f32], f: impl Fn(float32x4_t) -> float32x4_t) {
 /// The constants of SiLU and ELU in vector registers, built once per
 /// [`apply`]. Each goes through an empty `asm!` so the compiler cannot
 /// rebuild it at its uses: left to itself it rematerialized every SiLU
-/// constant (`mov`, `movk`, `dup`) inside the loop, 21 instructions a
-/// vector more (counted under qemu).
+/// constant (`mov`, `movk`, `dup`) inside the loop, about 26 instructions
+/// a vector more (the pass: 81,476 instructions a tick against 47,518,
+/// counted under qemu).
 struct Consts {
     /// `[1/720, 1/120, 1/24, 1/6, 1/2, 1, 1]`, the polynomial's
     /// coefficients from the innermost Horner step out.
