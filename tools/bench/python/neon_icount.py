@@ -73,12 +73,23 @@ def fixture(work: Path, dtype: str) -> Path:
     return out
 
 
+# The input class names differ in length; so that every run's arguments
+# and environment take the same bytes (the stack, hence the alignment of
+# copies, would move with them: a few dozen instructions), each run gets
+# a padding variable making up the difference.
+PAD = max(len(c) for c in CLASSES)
+
+
 def counts(plugin: Path, binary: Path, weights: Path, cls: str, ticks: int, out: Path) -> dict[int, int]:
     """Executed instructions per block start address for one run."""
+    out.unlink(missing_ok=True)
+    env = dict(os.environ, DREAMFLOW_ICOUNT_PAD="x" * (PAD - len(cls) + 1))
     run(
         ["qemu-aarch64", "-L", "/usr/aarch64-linux-gnu", "-plugin", f"{plugin},out={out}"]
         + [str(binary), str(weights), "neon", cls, str(ticks)],
         stdout=subprocess.DEVNULL,
+        env=env,
+        timeout=600,
     )
     blocks: dict[int, int] = {}
     total = None
@@ -89,7 +100,7 @@ def counts(plugin: Path, binary: Path, weights: Path, cls: str, ticks: int, out:
         else:
             blocks[int(key, 16)] = blocks.get(int(key, 16), 0) + int(value)
     if total is None:
-        sys.exit(f"the plugin wrote no total to {out}: does this qemu load plugins?")
+        sys.exit(f"the plugin's output {out} has no total line")
     return blocks
 
 
@@ -143,6 +154,8 @@ def main() -> int:
             three = counts(plugin, binary, weights, cls, 3, args.work / "three.txt")
             by_fn = per_tick(one, three, syms)
             seen[cls] = round(sum(by_fn.values()))
+            if by_fn.get(OUTSIDE, 0) > sum(by_fn.values()) / 2:
+                print(f"  warning: most instructions fall outside the binary's functions (PIE_BASE {PIE_BASE:#x}?)")
             if len(seen) == 1:
                 print(f"{dtype}: {seen[cls]} instructions a tick ({cls} inputs)")
                 total = sum(by_fn.values())

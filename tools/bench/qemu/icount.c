@@ -9,13 +9,16 @@
  *
  * The declarations below are the few functions of QEMU's
  * include/qemu/qemu-plugin.h this plugin calls (Debian ships no header);
- * the signatures are those of the version-1 API.
+ * the signatures are those of the version-1 API of QEMU 7.2. Later QEMU
+ * versions changed the API (the inline counter became per vCPU); where
+ * qemu refuses this plugin, it exits with an error and the script stops.
  */
 #include <stddef.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 typedef uint64_t qemu_plugin_id_t;
 struct qemu_plugin_tb;
@@ -40,6 +43,8 @@ struct block {
 
 static struct block *blocks;
 static const char *out_path = "icount.txt";
+/* Opened at install, so a path that cannot be written stops qemu at once. */
+static FILE *out;
 
 static void on_translate(qemu_plugin_id_t id, struct qemu_plugin_tb *tb) {
     (void)id;
@@ -58,11 +63,7 @@ static void on_translate(qemu_plugin_id_t id, struct qemu_plugin_tb *tb) {
 static void write_counts(qemu_plugin_id_t id, void *unused) {
     (void)id;
     (void)unused;
-    FILE *f = fopen(out_path, "w");
-    if (!f) {
-        perror(out_path);
-        return;
-    }
+    FILE *f = out;
     uint64_t total = 0;
     for (struct block *b = blocks; b; b = b->next) {
         if (b->executed) {
@@ -71,7 +72,10 @@ static void write_counts(qemu_plugin_id_t id, void *unused) {
         total += b->executed;
     }
     fprintf(f, "total %llu\n", (unsigned long long)total);
-    fclose(f);
+    if (fclose(f) != 0) {
+        perror(out_path);
+        _exit(3);
+    }
 }
 
 __attribute__((visibility("default"))) int qemu_plugin_install(qemu_plugin_id_t id, const qemu_info_t *info,
@@ -81,6 +85,11 @@ __attribute__((visibility("default"))) int qemu_plugin_install(qemu_plugin_id_t 
         if (strncmp(argv[i], "out=", 4) == 0) {
             out_path = argv[i] + 4;
         }
+    }
+    out = fopen(out_path, "w");
+    if (!out) {
+        perror(out_path);
+        return -1; /* qemu refuses to start */
     }
     qemu_plugin_register_vcpu_tb_trans_cb(id, on_translate);
     qemu_plugin_register_atexit_cb(id, write_counts, NULL);

@@ -155,7 +155,9 @@ unsafe fn pow2(k: &Consts, ni: int32x4_t) -> float32x4_t {
 /// max(x, -88)`.
 #[inline(always)]
 unsafe fn silu(k: &Consts, x: float32x4_t) -> float32x4_t {
-    // `fmaxnm` returns -88 for a NaN `x`, as `f32::max`.
+    // `fmaxnm` returns -88 for a quiet NaN `x`, as `f32::max` (which is
+    // `fmaxnm` too: a signalling NaN gives a quiet NaN in both, and
+    // `fminnm` below then gives 87 in both).
     let x = vmaxnmq_f32(x, k.m88);
     // exp_fast's argument is `t = max(-x, -87) = -u` (and `t <= 88`).
     let u = vminnmq_f32(x, k.p87);
@@ -172,8 +174,10 @@ unsafe fn silu(k: &Consts, x: float32x4_t) -> float32x4_t {
 /// - 1`.
 #[inline(always)]
 unsafe fn elu(k: &Consts, x: float32x4_t) -> float32x4_t {
-    // `fminnm` returns 0 for a NaN `x`, as `f32::min`; the result is <= 0,
-    // so exp_fast's upper clamp is a no-op.
+    // `fminnm` returns 0 for a quiet NaN `x`, as `f32::min` (which is
+    // `fminnm` too; a signalling NaN gives a quiet NaN in both, which the
+    // `fmaxnm` makes -87 in both): `t` lies in [-87, 0], so exp_fast's
+    // upper clamp is a no-op.
     let t = vmaxnmq_f32(vminnmq_f32(x, k.zero), k.m87);
     let tl = vmulq_f32(t, k.log2e);
     let n = vrndnq_f32(tl);

@@ -300,7 +300,8 @@ macro_rules! float_packed {
         match ($path, $p.lanes()) {
             // SAFETY: `Kernels` proves the path is supported; `Packed::pack`
             // sized the data for its lanes; lengths checked in `dense_packed`.
-            // The SIMD kernels finish each block in registers (count, act).
+            // The SIMD kernels finish each block in registers (count; act
+            // there on AVX-512, after the layer on AVX2 and NEON).
             #[cfg(target_arch = "x86_64")]
             (path, 16) if path.has_avx512() => unsafe {
                 Some(x86::$k512($d, rows, cols, $x, $bias, $y, $act))
@@ -555,11 +556,11 @@ pub fn dense_layer(
 /// as [`count_nonfinite`] counts them). Results are bit-identical to
 /// [`dense_layer`], then [`count_nonfinite`], then [`activate`]: the packed
 /// SIMD kernels (x86 and NEON, every dtype) count in each row block's
-/// epilogue, in registers, and apply the activation there too
-/// ([`activation::apply`] itself on NEON, its bit-identical 16-lane twin
-/// `activation_avx512::apply_lanes` on AVX-512), except the 8-lane AVX2
-/// kernels, which apply it in one pass over the layer's outputs after its
-/// last block (`x86::activate_after_layer_avx2`);
+/// epilogue, in registers; the 16-lane AVX-512 kernels apply the
+/// activation there too (`activation_avx512::apply_lanes`, bit-identical
+/// to [`activation::apply`]), the 8-lane AVX2 and the NEON kernels in one
+/// pass over the layer's outputs after its last block
+/// (`x86::activate_after_layer_avx2`, `activation_neon::apply`);
 /// the file-layout kernels and the portable packed loops run the three
 /// passes.
 #[allow(clippy::too_many_arguments)]

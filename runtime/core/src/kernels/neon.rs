@@ -196,7 +196,7 @@ trait LoadBlock<const V: usize> {
     /// The `4 * V` weights at `p`, as f32.
     #[inline(always)]
     unsafe fn load(p: *const Self::Elem) -> [float32x4_t; V] {
-        Self::widen(vld1q_u32(p.cast::<u32>()))
+        Self::widen(vreinterpretq_u32_u8(vld1q_u8(p.cast::<u8>())))
     }
     /// Two columns of one block (32 bytes) at `*p`, as f32, and `*p`
     /// moved past them: one post-indexed `ldp`. Inline assembly: left to
