@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # All the tests, as README.md gives them and .ci/run calls them:
 #   1. setup (installs what is missing)
-#   2. formatting and lints (rustfmt; clippy with warnings denied, host and aarch64);
+#   2. formatting and lints (rustfmt; clippy with warnings denied, host and aarch64;
+#      rustdoc with warnings denied);
 #      the dependency check of docs/architecture.md (tools/ci/check-deps.sh:
 #      no shipped crate reaches the test kit, no crate gains a dependency
 #      the page forbids)
@@ -48,6 +49,9 @@ cargo clippy --workspace --all-targets --locked -- -D warnings
 
 step "clippy (aarch64 core, warnings denied)"
 cargo clippy -p dreamflow-core --target aarch64-unknown-linux-gnu --all-targets --locked -- -D warnings
+
+step "rustdoc (warnings denied: broken intra-doc links, ambiguous names, stray HTML)"
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked
 
 step "dependencies (docs/architecture.md: shipped crates free of the test kit)"
 bash tools/ci/check-deps.sh --locked

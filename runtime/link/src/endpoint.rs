@@ -1,5 +1,5 @@
 //! One side of the link, transport aside: numbers outgoing packets per
-//! type, and judges incoming ones per type ([`seq::Stream`]), keeping the
+//! type, and judges incoming ones per type ([`crate::seq::Stream`]), keeping the
 //! [`Counters`]. The serial and CAN links, and the robot stub, are this
 //! plus a byte or frame transport.
 

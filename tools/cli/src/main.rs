@@ -33,6 +33,11 @@
 //!   policies through the control step in the simulator (SR, SPL, CR with
 //!   95% confidence intervals), side by side.
 
+// The doc comments on the clap types are the `--help` text, written for a
+// terminal: `[goal]` and `<density>` there are TOML tables and
+// placeholders, not intra-doc links or HTML tags.
+#![allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
+
 use clap::{Parser, Subcommand, ValueEnum};
 use dreamflow_common::fixture::{paper_spec, small_spec, FloatModel, InputGen};
 use dreamflow_common::AlignedBuf;

@@ -118,7 +118,7 @@ impl Lattice {
 
     /// Writes the terrain height under every point into `out` (row-major,
     /// `rows * cols`), at the robot's `pose`: the same values as
-    /// [`Self::walk`] (property-tested). A row whose two end points lie in
+    /// `walk` (property-tested). A row whose two end points lie in
     /// the world lies in it entirely (the world is convex), and is read
     /// without per-point bounds tests.
     pub fn fill(&self, world: &World, pose: &Pose, out: &mut [f32]) {

@@ -100,7 +100,7 @@ pub fn reference(act: Activation, x: f32) -> f32 {
     }
 }
 
-/// Error bound of [`apply`] against [`reference`]: `|fast - ref| <= ABS_TOL
+/// Error bound of [`apply`] against [`fn@reference`]: `|fast - ref| <= ABS_TOL
 /// + REL_TOL * |ref|`, for finite inputs.
 pub const ABS_TOL: f32 = 1e-6;
 /// See [`ABS_TOL`].

@@ -34,7 +34,7 @@ impl<'a, T> MatRef<'a, T> {
     }
 
     /// Whether every row fits in `data` (what [`Self::new`] checks; the
-    /// fields are public, so [`dense`] checks again before any SIMD load).
+    /// fields are public, so [`dense`](super::dense) checks again before any SIMD load).
     pub fn fits(&self) -> bool {
         Self::new(self.data, self.rows, self.cols, self.stride).is_some()
     }

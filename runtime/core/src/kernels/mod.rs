@@ -1,5 +1,5 @@
 //! Dense matrix-vector kernels for f32, f16 and int8 weights, and the
-//! activations. Every fast kernel has a plain twin in [`reference`] and is
+//! activations. Every fast kernel has a plain twin in [`mod@reference`] and is
 //! property-tested against it (the suite is `kernels/tests.rs`). Shared
 //! plumbing lives in neutral modules the fast kernels import directly:
 //! [`matrix`] (the matrix view) and [`numeric`] (f16 widening, the int8
@@ -679,7 +679,7 @@ pub fn count_nonfinite(v: &[f32]) -> u32 {
         .sum()
 }
 
-/// Error bound of a float kernel against [`reference`]: both compute the
+/// Error bound of a float kernel against [`mod@reference`]: both compute the
 /// same sum in different orders, so `|y - y_ref| <= cols * eps *
 /// sum_i |w_i x_i| + eps * |b|` (the standard bound for recursive
 /// summation, twice over, plus the bias addition), eps = 2^-23.
