@@ -155,9 +155,8 @@ unsafe fn horner<const NEGATED: bool>(r: __m512) -> __m512 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::activation_checks::{self as checks, ACTIVATIONS};
+    use crate::kernels::activation_checks as checks;
     use crate::kernels::KernelPath;
-    use proptest::prelude::*;
 
     /// Whether this CPU runs the AVX-512 path (skips, or fails where CI
     /// requires the path, as the kernel suites do).
@@ -195,19 +194,5 @@ mod tests {
         }
     }
 
-    proptest! {
-        #[test]
-        fn bit_identical_on_random_lanes(
-            bits in proptest::collection::vec(any::<u32>(), 0..200),
-            scale in -100.0f32..100.0,
-            act in 0usize..5,
-        ) {
-            let v = checks::random_lanes(&bits, scale);
-            if supported() {
-                // SAFETY: as above.
-                let d = unsafe { checks::first_difference(apply, plain, ACTIVATIONS[act], &v) };
-                prop_assert_eq!(d, None);
-            }
-        }
-    }
+    checks::random_lanes_property!(supported(), apply, plain);
 }

@@ -192,3 +192,31 @@ pub(super) fn random_lanes(bits: &[u32], scale: f32) -> Vec<f32> {
         })
         .collect()
 }
+
+/// The random-lane property test of an activation module, named
+/// `bit_identical_on_random_lanes`: `$fast` against `$plain` bit for bit
+/// on [`random_lanes`], for every activation, where `$supported` (an
+/// expression: whether this CPU runs the module's path).
+macro_rules! random_lanes_property {
+    ($supported:expr, $fast:expr, $plain:expr) => {
+        proptest::proptest! {
+            #[test]
+            fn bit_identical_on_random_lanes(
+                bits in proptest::collection::vec(proptest::prelude::any::<u32>(), 0..200),
+                scale in -100.0f32..100.0,
+                act in 0usize..5,
+            ) {
+                let v = $crate::kernels::activation_checks::random_lanes(&bits, scale);
+                if $supported {
+                    let act = $crate::kernels::activation_checks::ACTIVATIONS[act];
+                    // SAFETY: `$supported` checked that the CPU runs both.
+                    let d = unsafe {
+                        $crate::kernels::activation_checks::first_difference($fast, $plain, act, &v)
+                    };
+                    proptest::prop_assert_eq!(d, None);
+                }
+            }
+        }
+    };
+}
+pub(super) use random_lanes_property;

@@ -210,8 +210,7 @@ unsafe fn horner<const NEGATED: bool>(k: &Consts, r: float32x4_t) -> float32x4_t
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::activation_checks::{self as checks, ACTIVATIONS};
-    use proptest::prelude::*;
+    use crate::kernels::activation_checks as checks;
 
     /// The plain twin, compiled for aarch64 (NEON is baseline).
     unsafe fn plain(act: Activation, v: &mut [f32]) {
@@ -262,17 +261,5 @@ mod tests {
         unsafe { checks::check_edge_values(apply, plain) };
     }
 
-    proptest! {
-        #[test]
-        fn bit_identical_on_random_lanes(
-            bits in proptest::collection::vec(any::<u32>(), 0..200),
-            scale in -100.0f32..100.0,
-            act in 0usize..5,
-        ) {
-            let v = checks::random_lanes(&bits, scale);
-            // SAFETY: as above.
-            let d = unsafe { checks::first_difference(apply, plain, ACTIVATIONS[act], &v) };
-            prop_assert_eq!(d, None);
-        }
-    }
+    checks::random_lanes_property!(true, apply, plain);
 }
