@@ -74,11 +74,11 @@ unsafe fn each_vector(v: &mut [f32], f: impl Fn(float32x4_t) -> float32x4_t) {
     for lanes in vectors {
         vst1q_f32(lanes.as_mut_ptr(), f(vld1q_f32(lanes.as_ptr())));
     }
-    if !rest.is_empty() {
+    let n = rest.len();
+    if n > 0 {
         let mut buf = [0f32; 4];
-        buf[..rest.len()].copy_from_slice(rest);
+        buf[..n].copy_from_slice(rest);
         vst1q_f32(buf.as_mut_ptr(), f(vld1q_f32(buf.as_ptr())));
-        let n = rest.len();
         rest.copy_from_slice(&buf[..n]);
     }
 }
@@ -120,8 +120,7 @@ impl Consts {
             1.0,
         ]
         .map(f);
-        let mut bias = vdupq_n_s32(127);
-        core::arch::asm!("/* {0:v} */", inout(vreg) bias, options(pure, nomem, nostack, preserves_flags));
+        let bias = vreinterpretq_s32_f32(opaque(vreinterpretq_f32_s32(vdupq_n_s32(127))));
         Self {
             poly,
             log2e: f(LOG2E),

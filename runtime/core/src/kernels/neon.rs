@@ -6,8 +6,8 @@
 //! layouts of `kernels::packed`: f32 in 4 lanes and f16 in 8 lanes (one
 //! 16-byte load widened by `fcvtl`/`fcvtl2` into two f32 vectors), both by
 //! the same generic kernel, so an f16 row's sum is the same FMA sequence as
-//! its widened f32 copy's (32 rows a pass for f32, 32 for f16, one
-//! post-indexed `ldp` per block and column pair); int8 in the 16-lane `vpdpbusd` groups with
+//! its widened f32 copy's (32 rows a pass, one post-indexed `ldp` per
+//! block and column pair); int8 in the 16-lane `vpdpbusd` groups with
 //! `sdot` on signed base-128 digits of the codes, exact, where the CPU has
 //! the dot-product instructions ([`dotprod`]; without them int8 layers stay
 //! on the file layout and [`dense_i8_neon`]). The packed kernels' epilogues
@@ -637,6 +637,7 @@ pub unsafe fn dense_i8_packed_sdot(
     let mut nonfinite = 0;
     let (sp, bp, yp) = (scales.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
     let full = groups / 4 * 4;
+    let xs = vdupq_n_f32(x_scale);
     for b in 0..rows.div_ceil(16) {
         let mut p = q.as_ptr().add(b * groups * 64);
         let mut ah = [vdupq_n_s32(0); 4];
@@ -659,7 +660,6 @@ pub unsafe fn dense_i8_packed_sdot(
             g += 1;
         }
         let j0 = b * 16;
-        let xs = vdupq_n_f32(x_scale);
         for v in 0..4 {
             let s = vaddq_s32(vshlq_n_s32::<7>(ah[v]), al[v]);
             let j = j0 + 4 * v;
